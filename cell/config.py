@@ -1,0 +1,382 @@
+"""The cell configuration: typed pydantic models loaded from YAML, with environment overrides.
+
+Precedence is **environment > file > defaults**. A key is overridden by an environment variable
+named ``ROG_CELL_`` + the key path in upper case with ``__`` between levels, e.g.
+``ROG_CELL_SERVER__PORT=8001`` or ``ROG_CELL_MOTION__SPEED_OVERRIDE_PCT=50``. Values are parsed as
+YAML scalars or flow sequences (``8001``, ``true``, ``[1, 2, 3]``). ``ROG_CELL_CONFIG`` names the
+file itself and is not a key.
+
+Units are SI unless the field name says otherwise (``_deg``, ``_pct``, ``_mm``). Relative file
+paths inside the config (``kinematics.urdf``, ...) are resolved against the folder of the YAML file
+and then against the shipped ``config/`` folder.
+
+Loading never raises anything but :class:`~rog_cell.cell.errors.ConfigError`, whose message is
+one line naming the file (or environment variable), the key and the reason.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from .errors import ConfigError
+from .pose import make_transform, rpy_to_matrix
+
+__all__ = [
+    "ENV_PREFIX",
+    "ENV_CONFIG_PATH",
+    "Finite",
+    "PoseConfig",
+    "RobotSimConfig",
+    "RobotFr5Config",
+    "GripperSimConfig",
+    "CameraSimConfig",
+    "KinematicsConfig",
+    "MotionConfig",
+    "PerceptionConfig",
+    "ServerConfig",
+    "CellConfig",
+    "default_config_path",
+    "load_config",
+    "resolve_path",
+]
+
+ENV_PREFIX = "ROG_CELL_"
+ENV_CONFIG_PATH = "ROG_CELL_CONFIG"
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+"""A float that refuses NaN and +-infinity."""
+Vec3 = tuple[Finite, Finite, Finite]
+Joint6 = tuple[Finite, Finite, Finite, Finite, Finite, Finite]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PoseConfig(_Strict):
+    """A rigid pose in config: position in metres, rotation as FR5 ``rpy_deg`` (R = Rz·Ry·Rx)."""
+
+    position_m: Vec3 = (0.0, 0.0, 0.0)
+    rpy_deg: Vec3 = (0.0, 0.0, 0.0)
+
+    def matrix(self) -> NDArray[np.float64]:
+        """The pose as a (4, 4) homogeneous transform in metres."""
+        R = rpy_to_matrix(*np.radians(self.rpy_deg))
+        return make_transform(R, self.position_m)
+
+
+# --------------------------------------------------------------------------------------------
+# Drivers: one model per kind, combined into discriminated unions (STYLE.md rule 5).
+# --------------------------------------------------------------------------------------------
+
+
+class RobotSimConfig(_Strict):
+    """Simulated FR5: follows trajectories in (scaled) real time."""
+
+    kind: Literal["sim"]
+    time_scale: Annotated[float, Field(gt=0.0, le=1000.0)] = 1.0
+    """Simulated seconds per wall second (1 = real time; > 1 runs faster, for tests)."""
+    state_rate_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 125.0
+    initial_joints_rad: Joint6 | None = None
+    """Start configuration; ``None`` uses ``motion.home_joints_rad``."""
+
+
+class RobotFr5Config(_Strict):
+    """Real FR5 over the Fairino controller protocol (XML-RPC 20003 plus a state stream)."""
+
+    kind: Literal["fr5"]
+    host: str = "192.168.58.2"
+    rpc_port: Annotated[int, Field(ge=1, le=65535)] = 20003
+    rpc_timeout_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0
+    state_stream: Literal["cnde", "legacy"] = "cnde"
+
+
+RobotConfig = Annotated[RobotSimConfig | RobotFr5Config, Field(discriminator="kind")]
+
+
+class GripperSimConfig(_Strict):
+    """Simulated Jodell RG52-050 parallel gripper."""
+
+    kind: Literal["sim"]
+    stroke_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.050
+    move_time_s: Annotated[float, Field(ge=0.0, le=10.0)] = 0.8
+    """Time for one full open or close (the real one via the controller takes ~1.8 s)."""
+
+
+GripperConfig = Annotated[GripperSimConfig, Field(discriminator="kind")]
+
+
+class DepthNoiseConfig(_Strict):
+    """D405-like depth artefacts of the simulated camera (see reference/perception.md §5)."""
+
+    enabled: bool = True
+    subpixel_sigma_px: Annotated[float, Field(ge=0.0, le=1.0)] = 0.08
+    """Disparity noise σ_d; axial noise is σ_z = z²·σ_d/(f·B)."""
+    baseline_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.018
+    quantisation_px: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0 / 32.0
+    flying_pixel_band_px: Annotated[int, Field(ge=0, le=5)] = 2
+    hole_fraction: Annotated[float, Field(ge=0.0, le=0.5)] = 0.01
+
+
+class CameraSimConfig(_Strict):
+    """Simulated RealSense D405 (aligned RGB and depth from the left imager)."""
+
+    kind: Literal["sim"]
+    width: Annotated[int, Field(ge=64, le=1920)] = 848
+    height: Annotated[int, Field(ge=48, le=1080)] = 480
+    hfov_deg: Annotated[float, Field(gt=10.0, lt=150.0)] = 87.0
+    """Horizontal field of view; fx = width / (2·tan(hfov/2)). 87° gives fx ≈ 446 at 848 px."""
+    depth_scale_m: Annotated[float, Field(gt=0.0, le=0.01)] = 1e-4
+    """Metres per depth unit (the D405 default is 1e-4 m)."""
+    noise: DepthNoiseConfig = DepthNoiseConfig()
+    seed: int = 0
+
+
+CameraConfig = Annotated[CameraSimConfig, Field(discriminator="kind")]
+
+
+# --------------------------------------------------------------------------------------------
+# Domain sections
+# --------------------------------------------------------------------------------------------
+
+
+class KinematicsConfig(_Strict):
+    """The FR5 model and the fixed tool and camera mounts on the flange (``co``)."""
+
+    urdf: str = "fr5.urdf"
+    """URDF file of the arm (standard-DH FR5 with a ``flange`` link)."""
+    T_co_g: PoseConfig = PoseConfig(position_m=(0.0, 0.0, 0.17))
+    """Gripper TCP (midway between the fingertips) in the flange frame."""
+    T_co_ca: PoseConfig = PoseConfig(position_m=(0.0, -0.075, 0.06), rpy_deg=(0.0, 0.0, 0.0))
+    """Camera optical frame in the flange frame (eye-in-hand; from hand-eye calibration)."""
+
+
+class MotionConfig(_Strict):
+    """Joint-space and Cartesian motion limits (ruckig) and the controller sampling rate."""
+
+    speed_override_pct: Annotated[float, Field(gt=0.0, le=100.0)] = 100.0
+    """Global speed override: scales velocity, acceleration and jerk limits."""
+    control_rate_hz: Annotated[float, Field(gt=0.0, le=2000.0)] = 125.0
+    max_velocity_rad_s: Joint6 = (3.15, 3.15, 3.15, 3.2, 3.2, 3.2)
+    max_acceleration_rad_s2: Joint6 = (8.0, 8.0, 8.0, 12.0, 12.0, 12.0)
+    max_jerk_rad_s3: Joint6 = (60.0, 60.0, 60.0, 90.0, 90.0, 90.0)
+    max_linear_velocity_m_s: Annotated[float, Field(gt=0.0, le=2.0)] = 0.5
+    max_linear_acceleration_m_s2: Annotated[float, Field(gt=0.0, le=20.0)] = 2.25
+    max_linear_jerk_m_s3: Annotated[float, Field(gt=0.0, le=500.0)] = 20.0
+    max_angular_velocity_rad_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.57
+    max_angular_acceleration_rad_s2: Annotated[float, Field(gt=0.0, le=50.0)] = 6.0
+    max_angular_jerk_rad_s3: Annotated[float, Field(gt=0.0, le=1000.0)] = 60.0
+    home_joints_rad: Joint6 = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
+    line_tolerance_m: Annotated[float, Field(gt=0.0, le=0.01)] = 0.0005
+    """Largest allowed deviation of a straight Cartesian segment from its line."""
+
+    @field_validator("max_velocity_rad_s", "max_acceleration_rad_s2", "max_jerk_rad_s3")
+    @classmethod
+    def _positive(cls, value: tuple[float, ...]) -> tuple[float, ...]:
+        if any(v <= 0.0 for v in value):
+            raise ValueError("every joint limit must be > 0")
+        return value
+
+
+class SegmenterConfig(_Strict):
+    """Which segmentation backend runs, and its files."""
+
+    backend: Literal["builtin", "onnx"] = "builtin"
+    weights: str | None = None
+    """Model file; ``None`` uses the shipped built-in weights."""
+    class_names: dict[int, str] = {}
+    """ONNX backend: model class index → ``<produce>_body`` / ``<produce>_root`` / ``root``."""
+    score_threshold: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
+
+
+class PerceptionConfig(_Strict):
+    """Root segmentation and the plane fit that gives the root normal."""
+
+    segmenter: SegmenterConfig = SegmenterConfig()
+    estimator: Literal["robust", "svd"] = "robust"
+    min_root_points: Annotated[int, Field(ge=3)] = 50
+    depth_min_m: Annotated[float, Field(ge=0.0)] = 0.07
+    depth_max_m: Annotated[float, Field(gt=0.0)] = 0.6
+
+
+class ServerConfig(_Strict):
+    """HTTP service binding. Loopback unless configured otherwise."""
+
+    host: str = "127.0.0.1"
+    port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
+
+
+class CellConfig(_Strict):
+    """The whole cell: drivers, kinematics, motion, perception and the service."""
+
+    name: str = "rog-cell"
+    robot: RobotConfig = RobotSimConfig(kind="sim")
+    gripper: GripperConfig = GripperSimConfig(kind="sim")
+    camera: CameraConfig = CameraSimConfig(kind="sim")
+    kinematics: KinematicsConfig = KinematicsConfig()
+    motion: MotionConfig = MotionConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+    server: ServerConfig = ServerConfig()
+    source: str = Field(default="<defaults>", exclude=True)
+    """Where this config came from (file path); set by :func:`load_config`."""
+    base_dir: str = Field(default="", exclude=True)
+    """Folder that relative paths in this config are resolved against."""
+
+    def drivers(self) -> dict[str, str]:
+        """The configured driver kinds, e.g. ``{"robot": "sim", "gripper": "sim", ...}``."""
+        return {"robot": self.robot.kind, "gripper": self.gripper.kind, "camera": self.camera.kind}
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+# --------------------------------------------------------------------------------------------
+
+
+def default_config_path() -> Path:
+    """The shipped default simulated cell, ``config/cell.yaml``."""
+    from rog_cell.config import CONFIG_DIR
+
+    return CONFIG_DIR / "cell.yaml"
+
+
+def resolve_path(config: CellConfig, relative: str) -> Path:
+    """Resolve a file named in ``config`` against its folder, then the shipped ``config/``."""
+    from rog_cell.config import CONFIG_DIR
+
+    p = Path(relative).expanduser()
+    if p.is_absolute():
+        return p
+    if config.base_dir:
+        candidate = Path(config.base_dir) / p
+        if candidate.exists():
+            return candidate
+    return CONFIG_DIR / p
+
+
+def _env_overrides(env: Mapping[str, str]) -> list[tuple[str, list[str], Any]]:
+    """``(variable, key path, value)`` for every ``ROG_CELL_*`` override in ``env``."""
+    out: list[tuple[str, list[str], Any]] = []
+    for name, raw in sorted(env.items()):
+        if not name.startswith(ENV_PREFIX) or name == ENV_CONFIG_PATH:
+            continue
+        path = [part.lower() for part in name[len(ENV_PREFIX) :].split("__")]
+        if not all(path):
+            raise ConfigError(f"environment {name}", "", "malformed key (empty part between '__')")
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else raw
+        except yaml.YAMLError:
+            value = raw
+        out.append((name, path, value))
+    return out
+
+
+def _apply(data: dict[str, Any], path: list[str], value: Any, origin: str) -> None:
+    node = data
+    for part in path[:-1]:
+        child = node.get(part)
+        if child is None:
+            child = {}
+            node[part] = child
+        if not isinstance(child, dict):
+            raise ConfigError(origin, ".".join(path), f"'{part}' is not a section")
+        node = child
+    node[path[-1]] = value
+
+
+def _clean_loc(loc: tuple[Any, ...], data: Any) -> str:
+    """Join a pydantic error location, dropping discriminator tags such as ``robot.sim``."""
+    parts: list[str] = []
+    node = data
+    for item in loc:
+        if isinstance(node, dict) and node.get("kind") == item and item not in node:
+            continue  # the union tag pydantic inserts; it is not a key of the file
+        parts.append(str(item))
+        if isinstance(node, dict):
+            node = node.get(item)
+        elif isinstance(node, list) and isinstance(item, int) and item < len(node):
+            node = node[item]
+        else:
+            node = None
+    return ".".join(parts)
+
+
+def load_config(
+    path: str | os.PathLike[str] | None = None, *, env: Mapping[str, str] | None = None
+) -> CellConfig:
+    """Load and validate the cell configuration.
+
+    Args:
+        path: YAML file; ``None`` takes ``$ROG_CELL_CONFIG`` or the shipped ``config/cell.yaml``.
+        env: environment to read overrides from (default ``os.environ``).
+
+    Returns:
+        The validated, frozen :class:`CellConfig`.
+
+    Raises:
+        ConfigError: one line, ``<file>: <key>: <reason>``.
+    """
+    env = os.environ if env is None else env
+    if path is None:
+        path = env.get(ENV_CONFIG_PATH) or default_config_path()
+    file = Path(path)
+    source = str(path)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(source, "", "file not found") from None
+    except OSError as exc:
+        raise ConfigError(source, "", f"cannot read ({exc.strerror or exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(source, where, f"invalid YAML ({problem})") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(source, "", f"top level must be a mapping, got {type(data).__name__}")
+
+    origins: dict[str, str] = {}
+    for name, key_path, value in _env_overrides(env):
+        _apply(data, key_path, value, f"environment {name}")
+        origins[".".join(key_path)] = name
+
+    # A driver section that names no kind keeps the default kind (sim), so partial sections and
+    # environment overrides such as ROG_CELL_CAMERA__WIDTH work without restating ``kind``.
+    for section in ("robot", "gripper", "camera"):
+        if isinstance(data.get(section), dict) and "kind" not in data[section]:
+            data[section]["kind"] = CellConfig.model_fields[section].default.kind
+
+    for reserved in ("source", "base_dir"):
+        if reserved in data:
+            raise ConfigError(source, reserved, "reserved key, not settable")
+    try:
+        cfg = CellConfig.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors(include_url=False)[0]
+        loc = tuple(err["loc"])
+        msg = err["msg"]
+        if err["type"] == "missing" and loc and isinstance(loc[-1], int):
+            loc, msg = loc[:-1], "wrong number of values"  # a fixed-length list is too short
+        key = _clean_loc(loc, data)
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif "input" in err and not isinstance(err["input"], dict | list):
+            msg = f"{msg} (got {err['input']!r})"
+        origin = next(
+            (f"environment {v}" for k, v in origins.items() if key.startswith(k) or k.startswith(key)), source
+        )
+        extra = f" (+{exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+        raise ConfigError(origin, key, msg + extra) from None
+    return cfg.model_copy(update={"source": source, "base_dir": str(file.resolve().parent)})

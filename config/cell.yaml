@@ -1,0 +1,68 @@
+# ROG-Cell: the default, fully simulated cell (no hardware needed).
+#
+# Units are SI (m, rad, s) unless a key says otherwise (_deg, _pct, _mm).
+# Any key can be overridden from the environment: ROG_CELL_<SECTION>__<KEY>=value,
+# e.g. ROG_CELL_SERVER__PORT=8001 or ROG_CELL_MOTION__SPEED_OVERRIDE_PCT=50.
+name: sim-cell
+
+robot:
+  kind: sim            # sim | fr5
+  time_scale: 1.0      # simulated seconds per wall second
+  state_rate_hz: 125
+
+gripper:
+  kind: sim            # Jodell RG52-050, 50 mm stroke
+  stroke_m: 0.050
+  move_time_s: 0.8     # one open or close; the real one via the controller takes ~1.8 s
+
+camera:
+  kind: sim            # RealSense D405 model
+  width: 848
+  height: 480
+  hfov_deg: 87.0
+  depth_scale_m: 0.0001
+  noise:
+    enabled: true
+    subpixel_sigma_px: 0.08
+    baseline_m: 0.018
+    quantisation_px: 0.03125
+    flying_pixel_band_px: 2
+    hole_fraction: 0.01
+
+kinematics:
+  urdf: fr5.urdf       # relative to this file's folder, then the shipped config/
+  T_co_g:              # gripper TCP in the flange frame
+    position_m: [0.0, 0.0, 0.17]
+    rpy_deg: [0.0, 0.0, 0.0]
+  T_co_ca:             # camera optical frame in the flange frame (hand-eye result)
+    position_m: [0.0, -0.075, 0.06]
+    rpy_deg: [0.0, 0.0, 0.0]
+
+motion:
+  speed_override_pct: 100
+  control_rate_hz: 125
+  max_velocity_rad_s: [3.15, 3.15, 3.15, 3.2, 3.2, 3.2]
+  max_acceleration_rad_s2: [8.0, 8.0, 8.0, 12.0, 12.0, 12.0]
+  max_jerk_rad_s3: [60.0, 60.0, 60.0, 90.0, 90.0, 90.0]
+  max_linear_velocity_m_s: 0.5
+  max_linear_acceleration_m_s2: 2.25
+  max_linear_jerk_m_s3: 20.0
+  max_angular_velocity_rad_s: 1.57
+  max_angular_acceleration_rad_s2: 6.0
+  max_angular_jerk_rad_s3: 60.0
+  home_joints_rad: [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+  line_tolerance_m: 0.0005
+
+perception:
+  segmenter:
+    backend: builtin   # builtin | onnx (extra 'onnx')
+    weights: null      # null = the shipped built-in weights
+  estimator: robust    # robust | svd (the paper's plain least-squares fit)
+  min_root_points: 50
+  depth_min_m: 0.07
+  depth_max_m: 0.6
+
+server:
+  host: 127.0.0.1
+  port: 8000
+  log_level: info

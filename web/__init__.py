@@ -1,0 +1,1 @@
+"""The browser side: the Viser 3-D scene publisher and the static operator dashboard."""
