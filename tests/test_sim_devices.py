@@ -1,0 +1,163 @@
+"""The simulated arm and gripper: timing, stops within one control period, faults, detection."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from rog_cell.cell.config import GripperSimConfig, MotionConfig, RobotSimConfig
+from rog_cell.cell.devices import Gripper, GripperFault, Robot, RobotFault, RobotState
+from rog_cell.cell.motion import JointLimits, plan_joint_motion
+from rog_cell.cell.sim.clock import SimClock
+from rog_cell.drivers.gripper.sim import SimGripper
+from rog_cell.drivers.robot.sim import FAULT_CODES, SimRobot
+
+# FR5 joint ranges (reference/fairino.md §2.1), rad.
+LOWER = np.radians([-175.0, -265.0, -162.0, -265.0, -175.0, -175.0])
+UPPER = np.radians([175.0, 85.0, 162.0, 85.0, 175.0, 175.0])
+HOME = np.array(MotionConfig().home_joints_rad)
+GOAL = HOME + np.array([0.8, 0.3, -0.4, 0.2, 0.5, -0.6])
+
+
+def limits() -> JointLimits:
+    return JointLimits.from_config(MotionConfig(), LOWER, UPPER)
+
+
+def make_robot(time_scale: float = 20.0, states: list[RobotState] | None = None) -> SimRobot:
+    cfg = RobotSimConfig(kind="sim", time_scale=time_scale)
+    return SimRobot(
+        cfg, SimClock(time_scale), limits(), HOME, on_state=states.append if states is not None else None
+    )
+
+
+def test_satisfies_protocols() -> None:
+    assert isinstance(make_robot(), Robot)
+    assert isinstance(SimGripper(GripperSimConfig(kind="sim"), SimClock()), Gripper)
+
+
+def test_follows_trajectory_in_simulated_time_and_publishes_states() -> None:
+    async def scenario() -> None:
+        states: list[RobotState] = []
+        robot = make_robot(time_scale=10.0, states=states)
+        await robot.start()
+        traj = plan_joint_motion(HOME, GOAL, limits())
+        outcome = await robot.execute(traj, timeout_s=30)
+        await robot.close()
+        assert outcome.completed
+        assert outcome.duration_s == pytest.approx(traj.duration)
+        assert np.allclose(robot.state().q, GOAL)
+        assert not robot.is_moving()
+        # Every published sample lies on the planned trajectory.
+        moving = [s for s in states if s.moving]
+        assert len(moving) > 5
+        t0 = moving[0].time_s
+        for s in moving[1:-1]:
+            dist = np.min(
+                [np.max(np.abs(traj.at_time(t).q - s.q)) for t in np.linspace(0, traj.duration, 400)]
+            )
+            assert dist < 0.05
+        assert moving[-1].time_s - t0 <= traj.duration + 0.1
+
+    asyncio.run(scenario())
+
+
+def test_stop_mid_motion_brakes_from_the_next_control_period() -> None:
+    async def scenario() -> None:
+        robot = make_robot(time_scale=2.0)
+        await robot.start()
+        traj = plan_joint_motion(HOME, GOAL, limits())
+        run = asyncio.create_task(robot.execute(traj, timeout_s=30))
+        await asyncio.sleep(traj.duration / 2 / 2.0)  # half-way, in wall seconds
+        ticks_before = robot.ticks
+        q_at_stop = robot.state().q
+        stop_time = robot.state().time_s
+        await robot.stop()
+        outcome = await run
+        await robot.close()
+        assert not outcome.completed
+        assert not robot.is_moving()
+        assert np.all(robot.state().qd == 0.0)
+        # Standstill is reached in the braking time of the fastest joint, far before the goal.
+        v_max = limits().velocity
+        brake_bound = float(np.max(v_max / limits().acceleration)) + 2.0 / 125.0
+        assert robot.state().time_s - stop_time <= brake_bound + 0.05
+        assert not np.allclose(robot.state().q, GOAL, atol=1e-2)
+        assert robot.ticks > ticks_before
+        assert np.max(np.abs(robot.state().q - q_at_stop)) < 0.5
+
+    asyncio.run(scenario())
+
+
+def test_fault_halts_motion_and_latches_until_reset() -> None:
+    async def scenario() -> None:
+        robot = make_robot(time_scale=5.0)
+        await robot.start()
+        traj = plan_joint_motion(HOME, GOAL, limits())
+        run = asyncio.create_task(robot.execute(traj, timeout_s=30))
+        await asyncio.sleep(0.05)
+        robot.inject_fault("protective_stop")
+        with pytest.raises(RobotFault) as info:
+            await run
+        assert info.value.code == FAULT_CODES["protective_stop"]
+        assert robot.state().fault == "protective stop"
+        assert not robot.is_moving()
+        q_fault = robot.state().q
+        await asyncio.sleep(0.05)
+        assert np.array_equal(robot.state().q, q_fault)  # nothing moves by itself
+        with pytest.raises(RobotFault):
+            await robot.execute(plan_joint_motion(q_fault, HOME, limits()), timeout_s=30)
+        await robot.reset_fault()
+        assert robot.state().fault is None
+        outcome = await robot.execute(plan_joint_motion(q_fault, HOME, limits()), timeout_s=30)
+        assert outcome.completed
+        await robot.close()
+
+    asyncio.run(scenario())
+
+
+def test_refuses_trajectory_that_does_not_start_here() -> None:
+    async def scenario() -> None:
+        robot = make_robot()
+        await robot.start()
+        with pytest.raises(ValueError, match="away from the current joints"):
+            await robot.execute(plan_joint_motion(GOAL, HOME, limits()), timeout_s=5)
+        await robot.close()
+
+    asyncio.run(scenario())
+
+
+def test_gripper_closes_on_object_and_reports_holding() -> None:
+    async def scenario() -> None:
+        clock = SimClock(20.0)
+        width: list[float | None] = [0.042]
+        gripper = SimGripper(GripperSimConfig(kind="sim", move_time_s=0.8), clock, lambda: width[0])
+        t0 = clock.now()
+        outcome = await gripper.grasp()
+        assert outcome.holding and outcome.width_m == pytest.approx(0.042)
+        # It travelled 8 mm of 50 mm: about 0.8 * 8/50 s.
+        assert outcome.duration_s == pytest.approx(0.8 * 0.008 / 0.05, abs=0.03)
+        state = await gripper.open()
+        assert not state.holding and state.width_m == pytest.approx(0.05)
+        width[0] = None
+        outcome = await gripper.grasp()
+        assert not outcome.holding and outcome.width_m == 0.0
+        assert outcome.duration_s == pytest.approx(0.8, abs=0.05)
+        assert clock.now() - t0 > 1.0
+
+    asyncio.run(scenario())
+
+
+def test_gripper_fault_refuses_moves() -> None:
+    async def scenario() -> None:
+        gripper = SimGripper(GripperSimConfig(kind="sim"), SimClock(50.0))
+        gripper.inject_fault("finger jammed")
+        with pytest.raises(GripperFault, match="finger jammed"):
+            await gripper.grasp()
+        gripper.reset_fault()
+        assert not (await gripper.grasp()).holding
+        with pytest.raises(ValueError):
+            await gripper.open(width_m=0.2)
+
+    asyncio.run(scenario())
