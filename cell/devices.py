@@ -21,7 +21,7 @@ from .errors import CellError
 from .rgbd import Intrinsics, RgbdFrame
 
 if TYPE_CHECKING:
-    from .motion import JointTrajectory
+    from .motion import SampledTrajectory
 
 __all__ = [
     "DeviceFault",
@@ -33,6 +33,7 @@ __all__ = [
     "MotionOutcome",
     "GripperState",
     "GraspOutcome",
+    "Trajectory",
     "Robot",
     "Gripper",
     "Camera",
@@ -100,6 +101,19 @@ class MotionOutcome:
     q_final: NDArray[np.float64]
 
 
+class Trajectory(Protocol):
+    """A planned joint motion: a joint trajectory or a straight Cartesian segment's joint path."""
+
+    @property
+    def duration(self) -> float:
+        """Seconds from start to rest."""
+        ...
+
+    def sample(self, rate_hz: float) -> SampledTrajectory:
+        """Joint positions and velocities on the uniform grid ``k / rate_hz``."""
+        ...
+
+
 @runtime_checkable
 class Robot(Protocol):
     """The arm: follows joint trajectories, reports joint states, stops on demand."""
@@ -108,7 +122,7 @@ class Robot(Protocol):
         """The latest joint-state sample (non-blocking; may be up to one state period old)."""
         ...
 
-    async def execute(self, trajectory: JointTrajectory, *, timeout_s: float) -> MotionOutcome:
+    async def execute(self, trajectory: Trajectory, *, timeout_s: float) -> MotionOutcome:
         """Follow ``trajectory`` (which must start at the current joints) until it ends or a stop.
 
         Raises:

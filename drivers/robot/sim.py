@@ -30,8 +30,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rog_cell.cell.config import RobotSimConfig
-from rog_cell.cell.devices import DeviceTimeout, MotionOutcome, RobotFault, RobotState
-from rog_cell.cell.motion import JointLimits, JointTrajectory
+from rog_cell.cell.devices import DeviceTimeout, MotionOutcome, RobotFault, RobotState, Trajectory
+from rog_cell.cell.motion import JointLimits, SampledTrajectory
 from rog_cell.cell.sim.clock import SimClock
 
 __all__ = ["SimRobot", "FaultKind", "FAULT_CODES"]
@@ -47,7 +47,8 @@ _START_TOLERANCE_RAD = 1e-3
 
 @dataclass
 class _Active:
-    trajectory: JointTrajectory
+    samples: SampledTrajectory
+    duration: float
     t0: float
     done: asyncio.Future[MotionOutcome]
     braking_from: float | None = None
@@ -122,18 +123,23 @@ class SimRobot:
         """Control periods simulated so far."""
         return self._ticks
 
-    async def execute(self, trajectory: JointTrajectory, *, timeout_s: float) -> MotionOutcome:
-        """Follow ``trajectory``; see the module docstring for stops and faults."""
+    async def execute(self, trajectory: Trajectory, *, timeout_s: float) -> MotionOutcome:
+        """Follow ``trajectory``; see the module docstring for stops and faults.
+
+        The trajectory is sampled once at the state rate (as a controller streams it) and played
+        with linear interpolation between samples at the exact simulated time.
+        """
         self._raise_if_unusable()
         if self.is_moving():
             raise RobotFault("a motion is already running", device="robot")
-        start_err = float(np.max(np.abs(trajectory.q_start - self._q)))
+        samples = trajectory.sample(self._cfg.state_rate_hz)
+        start_err = float(np.max(np.abs(samples.q[0] - self._q)))
         if start_err > _START_TOLERANCE_RAD:
             raise ValueError(f"trajectory starts {start_err:.4f} rad away from the current joints")
         if self._task is None:
             await self.start()
         done: asyncio.Future[MotionOutcome] = asyncio.get_running_loop().create_future()
-        self._active = _Active(trajectory=trajectory, t0=self._clock.now(), done=done)
+        self._active = _Active(samples=samples, duration=trajectory.duration, t0=self._clock.now(), done=done)
         wall_timeout = self._clock.wall_period(timeout_s)
         try:
             return await asyncio.wait_for(asyncio.shield(done), wall_timeout)
@@ -239,21 +245,21 @@ class SimRobot:
             elif self._active is not None:
                 active = self._active
                 t = now - active.t0
-                traj = active.trajectory
-                if t >= traj.duration:
-                    self._q = traj.q_end.copy()
+                samples = active.samples
+                if t >= active.duration:
+                    self._q = samples.q[-1].copy()
                     self._qd = np.zeros(6)
                     self._active = None
                     if not active.done.done():
                         active.done.set_result(
-                            MotionOutcome(completed=True, duration_s=traj.duration, q_final=self._q.copy())
+                            MotionOutcome(completed=True, duration_s=active.duration, q_final=self._q.copy())
                         )
                 else:
-                    sample = traj.at_time(t)
-                    if not self._limits.contains(sample.q, tol=1e-9):
-                        self._set_fault("joint_limit", f"commanded joints {sample.q.tolist()} outside limits")
+                    q, qd = _interpolate(samples, t)
+                    if not self._limits.contains(q, tol=1e-9):
+                        self._set_fault("joint_limit", f"commanded joints {q.tolist()} outside limits")
                     else:
-                        self._q, self._qd = sample.q.copy(), sample.qd.copy()
+                        self._q, self._qd = q, qd
         self._last_state = self._make_state()
         if self._on_state is not None:
             self._on_state(self._last_state)
@@ -267,3 +273,15 @@ class SimRobot:
             next_wall += wall_period
             await asyncio.sleep(max(0.0, next_wall - loop.time()))
             self._tick(self._clock.now())
+
+
+def _interpolate(samples: SampledTrajectory, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Joints and velocities at time ``t`` by linear interpolation between uniform samples."""
+    x = t * samples.rate_hz
+    k = min(int(x), len(samples) - 2) if len(samples) > 1 else 0
+    if len(samples) == 1:
+        return samples.q[0].copy(), samples.qd[0].copy()
+    f = min(max(x - k, 0.0), 1.0)
+    q = samples.q[k] + f * (samples.q[k + 1] - samples.q[k])
+    qd = samples.qd[k] + f * (samples.qd[k + 1] - samples.qd[k])
+    return q, qd
