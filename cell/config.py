@@ -123,7 +123,27 @@ class DepthNoiseConfig(_Strict):
     baseline_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.018
     quantisation_px: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0 / 32.0
     flying_pixel_band_px: Annotated[int, Field(ge=0, le=5)] = 2
+    """Largest width (px) of the mixed-depth band at depth edges; 0 disables flying pixels."""
     hole_fraction: Annotated[float, Field(ge=0.0, le=0.5)] = 0.01
+    """Fraction of well-textured pixels lost in random hole blobs (more on weak-texture skin)."""
+    flying_pixel_probability: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
+    """Chance that a pixel inside the edge band takes a mixed foreground/background depth."""
+    edge_jump_m: Annotated[float, Field(gt=0.0, le=0.5)] = 0.004
+    """Depth step between neighbouring pixels that counts as a depth edge (m)."""
+    occlusion_shadow: bool = True
+    """Invalidate background seen by the left (reference) imager but hidden from the right one."""
+    noise_correlation_px: Annotated[float, Field(ge=0.0, le=5.0)] = 0.8
+    """Gaussian σ (px) of the spatial correlation of disparity noise (block matching); 0 = white."""
+    weak_texture_sigma_gain: Annotated[float, Field(ge=1.0, le=5.0)] = 1.3
+    """Disparity noise multiplier on untextured skin (weak texture weight 1)."""
+    weak_texture_hole_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 3.0
+    """Extra hole rate on untextured skin: rate = hole_fraction·(1 + gain·weak_texture)."""
+    specular_hole_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.35
+    """Fraction of specular-highlight pixels (glossy tomato skin) that become holes."""
+    min_depth_m: Annotated[float, Field(ge=0.0, le=1.0)] = 0.07
+    """Nearer than this the stereo match fails (D405 minimum Z at 848x480): invalid."""
+    max_depth_m: Annotated[float, Field(gt=0.0, le=6.5)] = 1.5
+    """Farther than this depth is reported invalid."""
 
 
 class CameraSimConfig(_Strict):
@@ -137,6 +157,8 @@ class CameraSimConfig(_Strict):
     depth_scale_m: Annotated[float, Field(gt=0.0, le=0.01)] = 1e-4
     """Metres per depth unit (the D405 default is 1e-4 m)."""
     noise: DepthNoiseConfig = DepthNoiseConfig()
+    rgb_noise_std: Annotated[float, Field(ge=0.0, le=50.0)] = 2.0
+    """Gaussian colour sensor noise, in 8-bit grey levels."""
     seed: int = 0
 
 
@@ -189,7 +211,9 @@ class MotionConfig(_Strict):
 class SegmenterConfig(_Strict):
     """Which segmentation backend runs, and its files."""
 
-    backend: Literal["builtin", "onnx"] = "builtin"
+    backend: Literal["builtin", "onnx", "truth"] = "builtin"
+    """``truth`` (simulated camera only) uses the renderer's ground-truth masks, to measure the
+    rest of the pipeline without segmentation errors."""
     weights: str | None = None
     """Model file; ``None`` uses the shipped built-in weights."""
     class_names: dict[int, str] = {}
@@ -205,6 +229,102 @@ class PerceptionConfig(_Strict):
     min_root_points: Annotated[int, Field(ge=3)] = 50
     depth_min_m: Annotated[float, Field(ge=0.0)] = 0.07
     depth_max_m: Annotated[float, Field(gt=0.0)] = 0.6
+    root_erode_px: Annotated[int, Field(ge=0, le=5)] = 0
+    """Erode root masks by this many pixels before back-projection (0 = off; reference §4)."""
+    root_erode_min_px: Annotated[int, Field(ge=0)] = 400
+    """Only erode root masks of at least this many pixels (small or far roots are kept whole)."""
+
+
+class ProduceProfile(_Strict):
+    """Grasp parameters of one produce type."""
+
+    root_offset_m: Annotated[float, Field(ge=-0.05, le=0.05)] = 0.01
+    """The paper's δ: the target point is ``p_t = c + δ·n`` (signed, along the root normal)."""
+    diameter_range_m: tuple[Finite, Finite] = (0.025, 0.065)
+    """Plausible produce widths; a body outside this range is not grasped."""
+    grasp_force_pct: Annotated[float, Field(gt=0.0, le=100.0)] = 40.0
+    grasp_speed_pct: Annotated[float, Field(gt=0.0, le=100.0)] = 100.0
+    grasp_depth_m: Annotated[float, Field(ge=-0.03, le=0.03)] = 0.0
+    """TCP offset along the approach axis from the estimated body centre (+ = deeper)."""
+
+
+def _default_profiles() -> dict[str, ProduceProfile]:
+    return {
+        "tomato": ProduceProfile(root_offset_m=0.01, grasp_force_pct=30.0),
+        "onion": ProduceProfile(root_offset_m=0.005, grasp_force_pct=50.0),
+    }
+
+
+class TableConfig(_Strict):
+    """The table top in ``base``: a horizontal rectangle at ``height_m``."""
+
+    height_m: Finite = 0.0
+    center_m: tuple[Finite, Finite] = (0.42, 0.0)
+    size_m: tuple[Finite, Finite] = (0.45, 0.6)
+
+
+class FingerGeometryConfig(_Strict):
+    """The gripper's fingers around the TCP ``g`` (z = approach, x = closing axis), metres."""
+
+    pad_height_m: Annotated[float, Field(gt=0.0, le=0.1)] = 0.022
+    """Extent of a finger pad along z_g, centred on the TCP."""
+    width_m: Annotated[float, Field(gt=0.0, le=0.1)] = 0.02
+    """Finger extent along y_g."""
+    thickness_m: Annotated[float, Field(gt=0.0, le=0.05)] = 0.008
+    """Finger extent along x_g (outside the opening)."""
+    length_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.06
+    """From the gripper body to the fingertip along z_g."""
+    body_radius_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.045
+    """Radius of the gripper body (a cylinder behind the fingers, along z_g)."""
+
+
+class HolderConfig(_Strict):
+    """A holder taught as a flange pose ``T_base_co*`` (the gripper placement point follows)."""
+
+    flange_pose: PoseConfig
+    radius_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.03
+    """Inner radius of the holder cup; a placement counts inside within this radius."""
+
+
+def _default_holders() -> dict[str, HolderConfig]:
+    return {
+        "h1": HolderConfig(flange_pose=PoseConfig(position_m=(0.15, -0.42, 0.21), rpy_deg=(180.0, 0.0, 0.0))),
+        "h2": HolderConfig(flange_pose=PoseConfig(position_m=(0.05, -0.45, 0.21), rpy_deg=(180.0, 0.0, 0.0))),
+    }
+
+
+class PlanningConfig(_Strict):
+    """Grasp and placement planning (ROG-Grasp §III-B) and the waypoints wp0…wp5."""
+
+    grasp_mode: Literal["top_down", "along_normal"] = "top_down"
+    """``top_down``: the executed grasp (candidates top-down first, then side approaches);
+    ``along_normal``: the gripper frame aligned with the target frame, F_g = F_t."""
+    observe_flange_pose: PoseConfig = PoseConfig(position_m=(0.42, -0.075, 0.42), rpy_deg=(180.0, 0.0, 0.0))
+    """wp0: the flange pose from which the camera observes the table."""
+    approach_distance_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.08
+    """wp1 lies this far back from the grasp pose wp2 along the approach axis."""
+    place_approach_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.10
+    """wp4 lies this far above the placement pose wp5."""
+    retreat_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.08
+    transfer_height_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.30
+    """Height of the TCP at the reorientation waypoint wp3."""
+    table_clearance_m: Annotated[float, Field(ge=0.0, le=0.05)] = 0.004
+    top_down_yaws_deg: tuple[Finite, ...] = (0.0, 180.0, 30.0, -30.0, 60.0, -60.0, 90.0)
+    """Wrist yaws tried for top-down candidates, relative to the closing axis ⟂ the root's
+    horizontal direction."""
+    side_rolls_deg: tuple[Finite, ...] = (0.0, 20.0, -20.0, 40.0, -40.0)
+    """Side approaches perpendicular to n: rotations about n away from the steepest one."""
+    place_yaws_deg: tuple[Finite, ...] = (0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 180.0)
+    """Free rotations about vertical tried at the holder, from the taught orientation."""
+    max_place_elevation_deg: Annotated[float, Field(ge=-90.0, le=90.0)] = 0.0
+    """The gripper approach axis at the holder may point at most this far above horizontal."""
+    near_vertical_deg: Annotated[float, Field(ge=0.0, le=45.0)] = 8.0
+    """A root normal within this of vertical has no horizontal direction: use ``fixed_yaw_deg``."""
+    fixed_yaw_deg: Finite = 0.0
+    fingers: FingerGeometryConfig = FingerGeometryConfig()
+    profiles: dict[str, ProduceProfile] = Field(default_factory=_default_profiles)
+    holders: dict[str, HolderConfig] = Field(default_factory=_default_holders)
+    table: TableConfig = TableConfig()
 
 
 class ServerConfig(_Strict):
@@ -225,6 +345,7 @@ class CellConfig(_Strict):
     kinematics: KinematicsConfig = KinematicsConfig()
     motion: MotionConfig = MotionConfig()
     perception: PerceptionConfig = PerceptionConfig()
+    planning: PlanningConfig = PlanningConfig()
     server: ServerConfig = ServerConfig()
     source: str = Field(default="<defaults>", exclude=True)
     """Where this config came from (file path); set by :func:`load_config`."""

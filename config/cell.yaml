@@ -28,6 +28,15 @@ camera:
     quantisation_px: 0.03125
     flying_pixel_band_px: 2
     hole_fraction: 0.01
+    flying_pixel_probability: 0.5
+    edge_jump_m: 0.004
+    occlusion_shadow: true
+    noise_correlation_px: 0.8   # spatial correlation of disparity noise (block matching)
+    weak_texture_sigma_gain: 1.3
+    weak_texture_hole_gain: 3.0
+    specular_hole_fraction: 0.35   # glossy tomato highlights lose depth
+    min_depth_m: 0.07
+    max_depth_m: 1.5
 
 kinematics:
   urdf: fr5.urdf       # relative to this file's folder, then the shipped config/

@@ -82,4 +82,6 @@ def make_segmenter(cfg: SegmenterConfig, *, base_dir: str = "") -> Segmenter:
         from .onnx_segmenter import OnnxSegmenter
 
         return OnnxSegmenter.from_config(cfg, base_dir=base_dir)
+    if cfg.backend == "truth":
+        raise ValueError("the 'truth' backend needs each frame's ground truth; use TruthSegmenter.for_frame")
     raise ValueError(f"unknown segmenter backend {cfg.backend!r}")  # pragma: no cover - Literal-checked

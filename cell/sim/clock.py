@@ -7,7 +7,9 @@ run the cell 50x faster than real time and still read cycle times in simulated s
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
+from collections.abc import Iterator
 
 __all__ = ["SimClock"]
 
@@ -20,10 +22,38 @@ class SimClock:
             raise ValueError(f"time_scale must be finite and > 0, got {time_scale}")
         self.time_scale = float(time_scale)
         self._wall0 = time.monotonic()
+        self._offset = 0.0
+        self._frozen_at: float | None = None
+
+    def _running(self) -> float:
+        return (time.monotonic() - self._wall0) * self.time_scale - self._offset
 
     def now(self) -> float:
         """Simulated seconds since the clock was made."""
-        return (time.monotonic() - self._wall0) * self.time_scale
+        return self._frozen_at if self._frozen_at is not None else self._running()
+
+    @contextlib.contextmanager
+    def frozen(self, *, count_wall: bool) -> Iterator[None]:
+        """Stop simulated time while the block runs.
+
+        With ``count_wall`` the block's wall time is then added once, unscaled: computation the
+        real controller also does (perception, planning) costs its real duration, not
+        ``time_scale`` times it. Without, the block takes no simulated time (the simulator's own
+        work, such as rendering a frame). Not re-entrant: an inner block runs unfrozen-aware.
+        """
+        if self._frozen_at is not None:
+            yield
+            return
+        start_wall = time.monotonic()
+        self._frozen_at = self._running()
+        try:
+            yield
+        finally:
+            frozen_at = self._frozen_at
+            self._frozen_at = None
+            elapsed_wall = time.monotonic() - start_wall
+            advance = elapsed_wall if count_wall else 0.0
+            self._offset += self._running() - (frozen_at + advance)
 
     def wall_period(self, sim_period_s: float) -> float:
         """Wall seconds that ``sim_period_s`` simulated seconds take."""

@@ -1,0 +1,310 @@
+"""The one ruckig wrapper of ROG-Cell (STYLE.md rule 14): offline jerk-limited trajectories.
+
+Everything in the cell that needs ruckig goes through :func:`calculate`. It
+
+* builds ``Ruckig(dofs)`` **without** ``delta_time`` and **without** ``max_number_of_waypoints``:
+  in ruckig 0.19.4 a nonzero waypoint count makes ``calculate`` POST the problem to a remote cloud
+  service (``api.ruckig.com``). :func:`_new_generator` refuses a generator that allows waypoints,
+  and :func:`_check_no_waypoints` refuses an input with ``intermediate_positions``;
+* validates the input itself (shape, finite numbers, positive limits) and turns every ruckig
+  outcome into a typed error: invalid input → :class:`MotionInputError`, any other failed
+  ``Result`` or ``RuckigError`` → :class:`TrajectoryGenerationError`;
+* checks the exact position extrema against the joint range, because the community edition
+  silently ignores ``min_position``/``max_position``; a violation raises :class:`PositionLimitError`.
+  The extrema are computed here from the jerk-constant phases of each DoF's profile (brake
+  pre-phase included): ruckig 0.19.4's own ``position_extrema`` only looks at phase boundaries and
+  misses an extremum inside a constant-acceleration phase (measured: with a start velocity of
+  1.57 rad/s towards the goal's opposite side it reported 0.173 where the trajectory reaches 0.198;
+  62 of 300 random cases with nonzero boundary states were under-reported). Both are combined.
+
+All DoFs are time-synchronised (``Synchronization.Time``, ruckig's default). Units are whatever the
+caller uses consistently (rad for joints, m and rad for a Cartesian path parameter).
+This module knows nothing about robots, frames or sampling rates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
+
+from .errors import MotionInputError, PositionLimitError, TrajectoryGenerationError
+from .limits import as_joint_vector
+
+__all__ = ["BoundaryState", "RuckigSegment", "calculate", "POSITION_LIMIT_TOL"]
+
+POSITION_LIMIT_TOL = 1e-9
+"""Slack, in the position unit, allowed between a trajectory extremum and its limit (round-off)."""
+
+
+@dataclass(frozen=True)
+class BoundaryState:
+    """Position, velocity and acceleration of every DoF at the start or end of a segment.
+
+    Attributes:
+        position: (n,) positions.
+        velocity: (n,) velocities; zeros by default.
+        acceleration: (n,) accelerations; zeros by default.
+    """
+
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64] | None = None
+    acceleration: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        pos = np.asarray(self.position, dtype=np.float64)
+        if pos.ndim != 1 or pos.size == 0:
+            raise MotionInputError(f"boundary position: expected a non-empty vector, got shape {pos.shape}")
+        n = pos.size
+        object.__setattr__(self, "position", as_joint_vector(pos, "boundary position", size=n))
+        for name in ("velocity", "acceleration"):
+            value = getattr(self, name)
+            vec = np.zeros(n) if value is None else value
+            object.__setattr__(self, name, as_joint_vector(vec, f"boundary {name}", size=n))
+
+    @property
+    def dofs(self) -> int:
+        """Number of degrees of freedom."""
+        return int(self.position.size)
+
+
+class RuckigSegment:
+    """One computed, time-synchronised ruckig trajectory from a start to a target state.
+
+    Read-only after construction. ``at_time`` beyond ``duration`` returns the target state
+    (ruckig's behaviour), before 0 the start state.
+    """
+
+    def __init__(self, trajectory: Trajectory, start: BoundaryState, target: BoundaryState) -> None:
+        self._trajectory = trajectory
+        self.start = start
+        """The start state the segment was planned from."""
+        self.target = target
+        """The target state it reaches at ``duration``."""
+        self.duration = float(trajectory.duration)
+        """Length of the segment, s."""
+        lo, hi, t_lo, t_hi = _position_extrema(trajectory, start.dofs)
+        self.position_min = lo
+        """(n,) lowest position each DoF reaches (exact, from the profile phases), same unit as input."""
+        self.position_max = hi
+        """(n,) highest position each DoF reaches."""
+        self.time_of_min = t_lo
+        """(n,) when each DoF reaches its lowest position, s."""
+        self.time_of_max = t_hi
+        """(n,) when each DoF reaches its highest position, s."""
+        self.independent_min_durations = np.array(trajectory.independent_min_durations, dtype=np.float64)
+        """(n,) the fastest time each DoF alone would need, s (the longest sets ``duration``)."""
+        for arr in (self.position_min, self.position_max, self.time_of_min, self.time_of_max):
+            arr.setflags(write=False)
+
+    @property
+    def dofs(self) -> int:
+        """Number of degrees of freedom."""
+        return self.start.dofs
+
+    def at_time(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Position, velocity, acceleration (each (n,)) at ``t`` seconds from the segment start."""
+        if t <= 0.0:
+            return self.start.position.copy(), self.start.velocity.copy(), self.start.acceleration.copy()
+        pos, vel, acc = self._trajectory.at_time(min(float(t), self.duration))
+        return np.asarray(pos), np.asarray(vel), np.asarray(acc)
+
+    def sample(
+        self, times: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Positions, velocities, accelerations, each (N, n), at the (N,) times ``times`` (s)."""
+        ts = np.asarray(times, dtype=np.float64).reshape(-1)
+        out = np.empty((3, ts.size, self.dofs), dtype=np.float64)
+        for k, t in enumerate(ts):
+            out[0, k], out[1, k], out[2, k] = self.at_time(float(t))
+        return out[0], out[1], out[2]
+
+
+def _phases_extrema(
+    durations: list[float], p: list[float], v: list[float], a: list[float], j: list[float], t0: float
+) -> tuple[float, float, float, float, float]:
+    """Extrema of a chain of constant-jerk phases starting at time ``t0``.
+
+    In phase ``k`` (length ``durations[k]``), ``p(τ) = p_k + v_k τ + a_k τ²/2 + j_k τ³/6``; its extrema
+    are at the phase ends and where ``v(τ) = v_k + a_k τ + j_k τ²/2 = 0`` inside the phase.
+
+    Returns:
+        ``(min, t_min, max, t_max, t_end)``.
+    """
+    lo, t_lo, hi, t_hi = math.inf, t0, -math.inf, t0
+    t = t0
+    for k, dur in enumerate(durations):
+        if dur <= 0.0:
+            continue  # ruckig leaves unused phases' states unset (zeros)
+        pk, vk, ak, jk = p[k], v[k], a[k], j[k]
+        candidates = [0.0, dur]
+        if jk != 0.0:
+            disc = ak * ak - 2.0 * jk * vk
+            if disc >= 0.0:
+                root = math.sqrt(disc)
+                candidates += [(-ak + root) / jk, (-ak - root) / jk]
+        elif ak != 0.0:
+            candidates.append(-vk / ak)
+        for tau in candidates:
+            if 0.0 <= tau <= dur:
+                x = pk + tau * (vk + tau * (ak / 2.0 + tau * jk / 6.0))
+                if x < lo:
+                    lo, t_lo = x, t + tau
+                if x > hi:
+                    hi, t_hi = x, t + tau
+        t += dur
+    return lo, t_lo, hi, t_hi, t
+
+
+def _position_extrema(
+    trajectory: Trajectory, dofs: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Exact per-DoF position extrema and their times, merged with ruckig's ``position_extrema``."""
+    lo = np.empty(dofs)
+    hi = np.empty(dofs)
+    t_lo = np.empty(dofs)
+    t_hi = np.empty(dofs)
+    reported = trajectory.position_extrema
+    for d, profile in enumerate(trajectory.profiles[0]):
+        e = reported[d]
+        best = [(e.min, e.t_min, e.max, e.t_max)]
+        brake = profile.brake
+        t0 = 0.0
+        if brake.duration > 0.0:
+            *found, t0 = _phases_extrema(
+                list(brake.t), list(brake.p), list(brake.v), list(brake.a), list(brake.j), 0.0
+            )
+            best.append(tuple(found))
+        *found, _ = _phases_extrema(
+            list(profile.t), list(profile.p), list(profile.v), list(profile.a), list(profile.j), t0
+        )
+        best.append(tuple(found))
+        if all(math.isinf(b[0]) for b in best[1:]):  # no motion at all: the start is the only point
+            best.append((profile.p[0], 0.0, profile.p[0], 0.0))
+        lo[d], t_lo[d] = min((b[0], b[1]) for b in best)
+        hi[d], t_hi[d] = max((b[2], b[3]) for b in best)
+    return lo, hi, t_lo, t_hi
+
+
+def _new_generator(dofs: int) -> Ruckig:
+    """An offline generator for ``dofs`` DoFs that can never call the remote waypoint service."""
+    otg = Ruckig(dofs)  # no delta_time (offline), no max_number_of_waypoints (cloud): never add them
+    if otg.max_number_of_waypoints != 0:
+        raise TrajectoryGenerationError("Guard", "generator allows intermediate waypoints (cloud API)")
+    return otg
+
+
+def _check_no_waypoints(inp: InputParameter) -> None:
+    """Refuse an input that carries intermediate waypoints (they would need the cloud service)."""
+    if len(inp.intermediate_positions) != 0:
+        raise MotionInputError("intermediate waypoints are not supported (ruckig would use a cloud service)")
+
+
+def _limit_vector(value: ArrayLike, what: str, n: int) -> NDArray[np.float64]:
+    arr = np.asarray(value, dtype=np.float64)
+    arr = as_joint_vector(arr if arr.shape == (n,) else np.broadcast_to(arr, (n,)), what, size=n)
+    if (arr <= 0.0).any():
+        raise MotionInputError(f"{what}: every limit must be > 0, got {arr.tolist()}")
+    return arr
+
+
+def calculate(
+    start: BoundaryState,
+    target: BoundaryState,
+    *,
+    max_velocity: ArrayLike,
+    max_acceleration: ArrayLike,
+    max_jerk: ArrayLike,
+    position_lower: ArrayLike | None = None,
+    position_upper: ArrayLike | None = None,
+    minimum_duration: float | None = None,
+) -> RuckigSegment:
+    """Compute the time-optimal jerk-limited trajectory from ``start`` to ``target`` (offline).
+
+    Args:
+        start: state at t = 0.
+        target: state to reach; its velocity must not exceed ``max_velocity``.
+        max_velocity: (n,) or scalar velocity bound (> 0).
+        max_acceleration: (n,) or scalar acceleration bound (> 0).
+        max_jerk: (n,) or scalar jerk bound (> 0).
+        position_lower: (n,) lowest allowed positions; checked against the exact extrema.
+        position_upper: (n,) highest allowed positions; checked against the exact extrema.
+        minimum_duration: stretch the trajectory to at least this long, s.
+
+    Returns:
+        The computed segment.
+
+    Raises:
+        MotionInputError: malformed input, or ruckig refused it (e.g. target velocity above the limit).
+        TrajectoryGenerationError: ruckig could not compute a trajectory.
+        PositionLimitError: the trajectory leaves ``[position_lower, position_upper]``.
+    """
+    n = start.dofs
+    if target.dofs != n:
+        raise MotionInputError(f"start has {n} DoFs but target has {target.dofs}")
+    v_max = _limit_vector(max_velocity, "max velocity", n)
+    a_max = _limit_vector(max_acceleration, "max acceleration", n)
+    j_max = _limit_vector(max_jerk, "max jerk", n)
+
+    otg = _new_generator(n)
+    inp = InputParameter(n)
+    inp.current_position = start.position.tolist()
+    inp.current_velocity = start.velocity.tolist()
+    inp.current_acceleration = start.acceleration.tolist()
+    inp.target_position = target.position.tolist()
+    inp.target_velocity = target.velocity.tolist()
+    inp.target_acceleration = target.acceleration.tolist()
+    inp.max_velocity = v_max.tolist()
+    inp.max_acceleration = a_max.tolist()
+    inp.max_jerk = j_max.tolist()
+    if minimum_duration is not None:
+        if not np.isfinite(minimum_duration) or minimum_duration < 0.0:
+            raise MotionInputError(f"minimum duration must be finite and >= 0, got {minimum_duration}")
+        inp.minimum_duration = float(minimum_duration)
+    _check_no_waypoints(inp)
+
+    try:
+        otg.validate_input(inp, False, True)
+    except RuckigError as exc:
+        raise MotionInputError(f"ruckig refused the input: {str(exc).strip()}") from None
+    trajectory = Trajectory(n)
+    try:
+        result = otg.calculate(inp, trajectory)
+    except RuckigError as exc:
+        raise TrajectoryGenerationError("RuckigError", str(exc).strip().splitlines()[0]) from None
+    if result == Result.ErrorInvalidInput:
+        raise MotionInputError("ruckig refused the input (ErrorInvalidInput)")
+    if result != Result.Working:
+        raise TrajectoryGenerationError(result.name, "no trajectory")
+    if not np.isfinite(trajectory.duration):
+        raise TrajectoryGenerationError("NonFiniteDuration", f"duration {trajectory.duration}")
+
+    segment = RuckigSegment(trajectory, start, target)
+    _check_position_extrema(segment, position_lower, position_upper)
+    return segment
+
+
+def _check_position_extrema(
+    segment: RuckigSegment, position_lower: ArrayLike | None, position_upper: ArrayLike | None
+) -> None:
+    """Raise :class:`PositionLimitError` for the first DoF whose exact extrema leave the range."""
+    n = segment.dofs
+    if position_lower is not None:
+        lower = as_joint_vector(position_lower, "position lower limit", size=n)
+        below = np.flatnonzero(segment.position_min < lower - POSITION_LIMIT_TOL)
+        if below.size:
+            i = int(below[0])
+            raise PositionLimitError(
+                i, float(segment.position_min[i]), float(lower[i]), float(segment.time_of_min[i])
+            )
+    if position_upper is not None:
+        upper = as_joint_vector(position_upper, "position upper limit", size=n)
+        above = np.flatnonzero(segment.position_max > upper + POSITION_LIMIT_TOL)
+        if above.size:
+            i = int(above[0])
+            raise PositionLimitError(
+                i, float(segment.position_max[i]), float(upper[i]), float(segment.time_of_max[i])
+            )

@@ -1,0 +1,425 @@
+"""The perception pipeline: one RGB-D frame to the root centroid and outward root normal.
+
+DESIGN.md "Perception" (paper §III-A), steps 2–6:
+
+1. segment body and root instances (any :class:`~.segmentation.Segmenter`);
+2. choose the produce: bodies of the requested type (all types when none is requested), by
+   descending score (ties: larger area); the first body that a root instance intersects is taken,
+   with the root instance of largest overlap (so a top-scoring body whose root is hidden does not
+   hide a neighbour whose root is visible);
+3. back-project the root pixels with valid depth (and the body pixels, for the body centroid);
+4. fit the plane (``robust`` by default, or the paper's ``svd``) in the camera frame ``ca``;
+5. orient the normal outward, away from the body's 3-D centroid;
+6. report a confidence and, with a camera pose ``T_base_ca``, the centroid and normal in ``base``.
+
+Expected outcomes are values: :attr:`PerceptionResult.status` is one of ``ok``, ``no_produce``,
+``no_root_visible`` and ``too_few_points``. Malformed input (sizes, dtypes, a bad pose) raises a
+``ValueError`` subclass (:class:`~.geometry.PerceptionInputError`, :class:`~..pose.PoseError`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Final, Literal
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..config import PerceptionConfig
+from ..pose import validate_transform
+from ..rgbd import ProduceKind, RgbdFrame
+from .geometry import PerceptionInputError, backproject_mask, rotate_vectors, transform_points
+from .plane_fit import ESTIMATORS, Estimator, PlaneFit, RobustParams, TooFewPoints, fit_plane, orient_outward
+from .segmentation import Instance, Segmenter
+
+__all__ = [
+    "PerceptionStatus",
+    "PerceptionResult",
+    "InstanceChoice",
+    "MaskSegmenter",
+    "choose_instances",
+    "fit_confidence",
+    "perceive",
+]
+
+PerceptionStatus = Literal["ok", "no_produce", "no_root_visible", "too_few_points"]
+
+BODY_CENTROID_MAX_POINTS: Final = 4000
+"""Body masks are subsampled to about this many pixels for the body centroid."""
+ROOT_TOUCH_PX: Final = 2
+"""A root touching the body within this many pixels counts as intersecting it."""
+
+
+@dataclass(frozen=True, slots=True)
+class InstanceChoice:
+    """The chosen body and its root (``root`` is ``None`` when no root intersects any body).
+
+    Attributes:
+        body: the chosen body instance.
+        root: its root instance, or ``None``.
+        overlap_px: root pixels inside the (slightly dilated) body mask.
+    """
+
+    body: Instance
+    root: Instance | None
+    overlap_px: int
+
+
+@dataclass(frozen=True, slots=True)
+class PerceptionResult:
+    """What perception found in one frame.
+
+    Vectors are float64 metres (points) or unit vectors (normals); ``_ca`` in the camera optical
+    frame, ``_base`` in the robot base frame (only with a camera pose).
+
+    Attributes:
+        status: ``ok`` or the expected failure.
+        reason: one human-readable line.
+        estimator: the plane estimator used.
+        produce: produce type of the chosen body (``None`` when unknown or none chosen).
+        score: segmentation score of the chosen body.
+        root_score: segmentation score of its root.
+        centroid_ca: (3,) root centroid ``c`` in ``ca``.
+        normal_ca: (3,) outward root normal ``n`` in ``ca``.
+        centroid_base: (3,) ``c`` in ``base``.
+        normal_base: (3,) ``n`` in ``base``.
+        n_points: root points used by the fit (after depth checks and robust rejection).
+        n_root_points: root points with valid depth (before the fit's rejection).
+        planarity: ``1 - σ_min/σ_mid`` of the fit, in [0, 1].
+        rms_residual_m: RMS point-to-plane distance of the used points, metres.
+        root_in_body: fraction of root-mask pixels inside the body mask.
+        confidence: [0, 1], see :func:`fit_confidence`.
+        timings_ms: ``segment`` (segmentation), ``fit`` (instance choice, back-projection,
+            plane fit, orientation, transforms) and ``total``, milliseconds.
+        root_points_ca: (N, 3) root points with valid depth, ``ca``.
+        root_inliers: (N,) bool, the points the fit used.
+        body_points_ca: (M, 3) subsampled body points with valid depth, ``ca``.
+        body_centroid_ca: (3,) robust body centroid ``b`` in ``ca``.
+        body_mask: (H, W) bool mask of the chosen body.
+        root_mask: (H, W) bool mask of its root.
+        T_base_ca: the camera pose used for the ``_base`` values.
+    """
+
+    status: PerceptionStatus
+    reason: str
+    estimator: Estimator
+    produce: ProduceKind | None = None
+    score: float | None = None
+    root_score: float | None = None
+    centroid_ca: NDArray[np.float64] | None = None
+    normal_ca: NDArray[np.float64] | None = None
+    centroid_base: NDArray[np.float64] | None = None
+    normal_base: NDArray[np.float64] | None = None
+    n_points: int = 0
+    n_root_points: int = 0
+    planarity: float | None = None
+    rms_residual_m: float | None = None
+    root_in_body: float | None = None
+    confidence: float = 0.0
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    root_points_ca: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    root_inliers: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool), repr=False)
+    body_points_ca: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    body_centroid_ca: NDArray[np.float64] | None = field(default=None, repr=False)
+    body_mask: NDArray[np.bool_] | None = field(default=None, repr=False)
+    root_mask: NDArray[np.bool_] | None = field(default=None, repr=False)
+    T_base_ca: NDArray[np.float64] | None = field(default=None, repr=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def root_points_base(self) -> NDArray[np.float64] | None:
+        """(N, 3) root points in ``base`` (``None`` without a camera pose)."""
+        if self.T_base_ca is None:
+            return None
+        return transform_points(self.T_base_ca, self.root_points_ca)
+
+    def to_json(self) -> dict[str, Any]:
+        """The summary as JSON-ready plain types (no point arrays or masks)."""
+
+        def vec(a: NDArray[np.float64] | None) -> list[float] | None:
+            return None if a is None else [float(x) for x in a]
+
+        def num(x: float | None) -> float | None:
+            return None if x is None else float(x)
+
+        return {
+            "status": self.status,
+            "reason": self.reason,
+            "estimator": self.estimator,
+            "produce": self.produce,
+            "score": num(self.score),
+            "centroid_cam": vec(self.centroid_ca),
+            "normal_cam": vec(self.normal_ca),
+            "centroid_base": vec(self.centroid_base),
+            "normal_base": vec(self.normal_base),
+            "n_points": self.n_points,
+            "planarity": num(self.planarity),
+            "confidence": float(self.confidence),
+            "timings_ms": {k: round(float(v), 3) for k, v in self.timings_ms.items()},
+        }
+
+
+class MaskSegmenter:
+    """A ``Segmenter`` that returns given masks: one body and one root instance (score 1).
+
+    Used when the masks come from elsewhere (files, a labelling tool); segmentation is skipped.
+
+    Args:
+        body_mask: (H, W) bool body mask (its root region included; a root that only touches
+            the body within a few pixels still counts as its root).
+        root_mask: (H, W) bool root mask.
+        produce: the produce type of the body, when known.
+    """
+
+    def __init__(
+        self,
+        body_mask: NDArray[np.bool_],
+        root_mask: NDArray[np.bool_],
+        *,
+        produce: ProduceKind | None = None,
+    ) -> None:
+        for name, m in (("body_mask", body_mask), ("root_mask", root_mask)):
+            if not isinstance(m, np.ndarray) or m.dtype != np.bool_ or m.ndim != 2:
+                raise PerceptionInputError(f"{name} must be a 2-D bool array")
+        if body_mask.shape != root_mask.shape:
+            raise PerceptionInputError(f"body mask is {body_mask.shape}, root mask is {root_mask.shape}")
+        self._instances = [
+            Instance(cls="body", mask=body_mask, score=1.0, produce=produce),
+            Instance(cls="root", mask=root_mask, score=1.0, produce=produce),
+        ]
+
+    def segment(self, rgb: NDArray[np.uint8], depth_m: NDArray[np.float32]) -> list[Instance]:
+        """The stored instances (images are only checked for size)."""
+        shape = self._instances[0].mask.shape
+        if rgb.shape[:2] != shape or depth_m.shape != shape:
+            raise PerceptionInputError(
+                f"image {rgb.shape[:2]} / depth {depth_m.shape} do not match masks {shape}"
+            )
+        return list(self._instances)
+
+
+def _check_instances(instances: list[Instance], shape: tuple[int, int]) -> None:
+    for k, inst in enumerate(instances):
+        if not isinstance(inst, Instance):
+            raise PerceptionInputError(f"segmenter returned {type(inst).__name__} at {k}, expected Instance")
+        if inst.mask.dtype != np.bool_ or inst.mask.shape != shape:
+            raise PerceptionInputError(
+                f"instance {k} ({inst.cls}) mask is {inst.mask.dtype} {inst.mask.shape}, "
+                f"expected bool {shape}"
+            )
+
+
+def choose_instances(
+    instances: list[Instance], *, produce: ProduceKind | None = None
+) -> InstanceChoice | None:
+    """Choose the body and root to fit (step 2 of the module docstring).
+
+    Args:
+        instances: segmenter output (masks of one size).
+        produce: keep only bodies of this type (``None``: any type).
+
+    Returns:
+        ``None`` when no body qualifies; otherwise the choice, whose ``root`` is ``None`` when no
+        root intersects any qualifying body (then ``body`` is the top-scoring one).
+    """
+    bodies = [i for i in instances if i.cls == "body" and (produce is None or i.produce == produce)]
+    if not bodies:
+        return None
+    areas = {id(b): b.area_px for b in bodies}
+    bodies.sort(key=lambda b: (b.score, areas[id(b)]), reverse=True)
+    roots = [i for i in instances if i.cls == "root" and i.mask.any()]
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ROOT_TOUCH_PX + 1, 2 * ROOT_TOUCH_PX + 1))
+    for body in bodies:
+        if not roots:
+            break
+        grown = cv2.dilate(body.mask.view(np.uint8), kernel).view(bool)
+        best: tuple[int, float] = (0, -1.0)
+        chosen: Instance | None = None
+        for root in roots:
+            overlap = int(np.count_nonzero(root.mask & grown))
+            if overlap > 0 and (overlap, root.score) > best:
+                best, chosen = (overlap, root.score), root
+        if chosen is not None:
+            return InstanceChoice(body=body, root=chosen, overlap_px=best[0])
+    return InstanceChoice(body=bodies[0], root=None, overlap_px=0)
+
+
+def fit_confidence(
+    n_points: int,
+    planarity: float,
+    root_in_body: float,
+    *,
+    min_points: int,
+    body_score: float = 1.0,
+    root_score: float = 1.0,
+) -> float:
+    """A [0, 1] confidence of a root-normal estimate.
+
+    The product of: point support ``min(1, n / (4·min_points))``; planarity (``1 - σ_min/σ_mid``);
+    the fraction of the root mask inside the body mask; and the geometric mean of the body and root
+    segmentation scores.
+    """
+    support = min(1.0, n_points / (4.0 * max(min_points, 1)))
+    seg = float(np.sqrt(max(body_score, 0.0) * max(root_score, 0.0)))
+    value = support * float(np.clip(planarity, 0.0, 1.0)) * float(np.clip(root_in_body, 0.0, 1.0)) * seg
+    return float(np.clip(value, 0.0, 1.0))
+
+
+def _robust_centroid(points: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """Mean of the points within 3 robust sigmas of the median depth (drops table bleeding)."""
+    if points.shape[0] == 0:
+        return None
+    z = points[:, 2]
+    med = np.median(z)
+    dev = np.abs(z - med)
+    keep = dev <= max(3.0 * 1.4826 * float(np.median(dev)), 1e-3)
+    return points[keep].mean(axis=0)
+
+
+def _erode(mask: NDArray[np.bool_], px: int) -> NDArray[np.bool_]:
+    kernel = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    return cv2.erode(mask.view(np.uint8), kernel, iterations=px).view(bool)
+
+
+def perceive(
+    frame: RgbdFrame,
+    segmenter: Segmenter,
+    *,
+    produce: ProduceKind | None = None,
+    estimator: Estimator | None = None,
+    T_base_ca: ArrayLike | None = None,
+    cfg: PerceptionConfig | None = None,
+    robust_params: RobustParams | None = None,
+) -> PerceptionResult:
+    """Find the root of the chosen produce and its outward normal in one frame.
+
+    Args:
+        frame: the aligned RGB-D capture.
+        segmenter: body/root instance segmenter.
+        produce: restrict to this produce type (``None``: any).
+        estimator: ``"robust"`` or ``"svd"``; ``None`` takes ``cfg.estimator``.
+        T_base_ca: (4, 4) camera pose in ``base`` at capture, metres; ``None`` takes
+            ``frame.T_base_ca`` (and gives no ``_base`` values when that is ``None`` too).
+        cfg: perception settings (depth range, minimum root points, root erosion).
+        robust_params: parameters of the robust estimator (default :class:`RobustParams`).
+
+    Returns:
+        The result; its ``status`` says whether a normal was found.
+
+    Raises:
+        PerceptionInputError: segmenter masks of the wrong size or dtype, unknown estimator.
+        PoseError: ``T_base_ca`` is not a valid rigid transform.
+    """
+    t0 = time.perf_counter()
+    cfg = cfg or PerceptionConfig()
+    est: Estimator = cfg.estimator if estimator is None else estimator
+    if est not in ESTIMATORS:
+        raise PerceptionInputError(f"unknown estimator {est!r} (expected one of {', '.join(ESTIMATORS)})")
+    pose_in = frame.T_base_ca if T_base_ca is None else T_base_ca
+    T = None if pose_in is None else validate_transform(pose_in, what="T_base_ca")
+    if not isinstance(frame, RgbdFrame):
+        raise PerceptionInputError(f"frame must be an RgbdFrame, got {type(frame).__name__}")
+
+    depth_m = frame.depth_m
+    instances = segmenter.segment(frame.rgb, depth_m)
+    t_seg = time.perf_counter()
+    _check_instances(instances, depth_m.shape)
+
+    def timings(t_end: float) -> dict[str, float]:
+        return {
+            "segment": (t_seg - t0) * 1e3,
+            "fit": (t_end - t_seg) * 1e3,
+            "total": (t_end - t0) * 1e3,
+        }
+
+    choice = choose_instances(instances, produce=produce)
+    if choice is None:
+        what = f"no {produce} found" if produce else "no produce found"
+        return PerceptionResult(
+            status="no_produce",
+            reason=what,
+            estimator=est,
+            T_base_ca=T,
+            timings_ms=timings(time.perf_counter()),
+        )
+    body = choice.body
+    base_kw: dict[str, Any] = {
+        "estimator": est,
+        "produce": body.produce,
+        "score": body.score,
+        "body_mask": body.mask,
+        "T_base_ca": T,
+    }
+    if choice.root is None:
+        return PerceptionResult(
+            status="no_root_visible",
+            reason="no root instance intersects a produce body",
+            timings_ms=timings(time.perf_counter()),
+            **base_kw,
+        )
+    root = choice.root
+    root_mask = root.mask
+    if cfg.root_erode_px > 0 and root.area_px >= cfg.root_erode_min_px:
+        eroded = _erode(root_mask, cfg.root_erode_px)
+        if eroded.any():
+            root_mask = eroded
+    root_in_body = float(np.count_nonzero(root.mask & body.mask)) / max(root.area_px, 1)
+    rng_kw = {"depth_min_m": cfg.depth_min_m, "depth_max_m": cfg.depth_max_m}
+    root_pts = backproject_mask(depth_m, root_mask, frame.intrinsics, **rng_kw)
+    stride = max(1, body.area_px // BODY_CENTROID_MAX_POINTS)
+    body_pts = backproject_mask(depth_m, body.mask, frame.intrinsics, stride=stride, **rng_kw)
+    b_ca = _robust_centroid(body_pts.points_ca)
+    base_kw.update(
+        root_score=root.score,
+        root_mask=root.mask,
+        root_in_body=root_in_body,
+        n_root_points=root_pts.n_points,
+        root_points_ca=root_pts.points_ca,
+        body_points_ca=body_pts.points_ca,
+        body_centroid_ca=b_ca,
+    )
+
+    fit = fit_plane(root_pts.points_ca, estimator=est, min_points=cfg.min_root_points, params=robust_params)
+    if isinstance(fit, TooFewPoints):
+        where = "with valid depth" if fit.stage == "input" else "after outlier rejection"
+        return PerceptionResult(
+            status="too_few_points",
+            reason=f"{fit.n_points} root points {where}, need {fit.min_points}",
+            n_points=fit.n_points,
+            timings_ms=timings(time.perf_counter()),
+            **base_kw,
+        )
+    assert isinstance(fit, PlaneFit)
+    n_ca = orient_outward(fit.normal, fit.centroid, b_ca)
+    c_ca = fit.centroid
+    c_base = n_base = None
+    if T is not None:
+        c_base = transform_points(T, c_ca)
+        n_base = rotate_vectors(T, n_ca)
+    conf = fit_confidence(
+        fit.n_points,
+        fit.planarity,
+        root_in_body,
+        min_points=cfg.min_root_points,
+        body_score=body.score,
+        root_score=root.score,
+    )
+    return PerceptionResult(
+        status="ok",
+        reason=f"root of {body.produce or 'produce'} fitted with {fit.n_points} points ({est})",
+        centroid_ca=c_ca,
+        normal_ca=n_ca,
+        centroid_base=c_base,
+        normal_base=n_base,
+        n_points=fit.n_points,
+        planarity=fit.planarity,
+        rms_residual_m=fit.rms_residual_m,
+        confidence=conf,
+        root_inliers=fit.inliers,
+        timings_ms=timings(time.perf_counter()),
+        **base_kw,
+    )

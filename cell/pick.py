@@ -1,0 +1,269 @@
+"""One pick-place cycle, phase by phase: observe → approach → descend → grasp → lift → reorient →
+transfer → place → release → retreat → home.
+
+:class:`PickRunner` drives the devices through one pick and fills a
+:class:`~rog_cell.cell.records.PickRecord`. It knows nothing of PackML: the controller runs it
+inside Execute and cancels it on Stop, Hold, Abort or a cancelled job (after stopping the robot).
+Device faults propagate as :class:`~rog_cell.cell.devices.DeviceFault`; a motion cut short by a
+stop raises :class:`PickInterrupted`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import CellConfig
+from .devices import Camera, Gripper, Robot, Trajectory
+from .kinematics import Fr5Model, fk_flange
+from .motion import plan_joint_motion
+from .perception.geometry import backproject_mask, transform_points
+from .perception.pipeline import PerceptionResult, perceive
+from .perception.segmentation import Instance, Segmenter
+from .perception.truth_segmenter import TruthSegmenter
+from .planning import PickTarget, Plan, PlanFailure, Planner
+from .records import PhaseTiming, PickOutcome, PickPhase, PickRecord
+from .rgbd import ProduceKind, RgbdFrame
+
+__all__ = ["PickInterrupted", "PickContext", "PickRunner", "PhaseListener"]
+
+PhaseListener = Callable[[PickPhase, dict[str, Any]], None]
+"""Called at the start of each phase with details (the controller publishes events from it)."""
+
+_MOTION_TIMEOUT_MARGIN_S = 5.0
+_OBSTACLE_MIN_HEIGHT_M = 0.006
+_OBSTACLE_STRIDE = 3
+
+
+class PickInterrupted(Exception):  # noqa: N818 - a control-flow signal, not an error
+    """A motion ended early because the robot was stopped."""
+
+
+@dataclass
+class PickContext:
+    """What one pick may use (the cell's devices and planning objects)."""
+
+    config: CellConfig
+    model: Fr5Model
+    planner: Planner
+    robot: Robot
+    gripper: Gripper
+    camera: Camera
+    segmenter: Segmenter | None
+    """``None`` uses each simulated frame's ground-truth masks (backend ``truth``)."""
+    clock: Callable[[], float]
+    """Device clock, s (simulated seconds in simulation)."""
+    truth_hook: Callable[[RgbdFrame, PerceptionResult], dict[str, Any]] | None = None
+    """Simulation: compare the perception result with ground truth (normal error, ...)."""
+    score_hook: Callable[[], dict[str, Any] | None] | None = None
+    """Simulation: the score of the placement just made, or ``None``."""
+    compute: Callable[[], contextlib.AbstractContextManager[None]] = contextlib.nullcontext
+    """Wraps the controller's own computation (perception, planning); the simulator uses it to
+    charge that computation its real duration on the simulated clock."""
+    excluded_px: list[NDArray[np.float64]] = field(default_factory=list)
+    """Image positions (u, v) of produce that could not be planned (skipped until the table changes)."""
+
+
+class _ExcludingSegmenter:
+    """Hides bodies (and their roots) whose mask contains an excluded pixel."""
+
+    def __init__(self, inner: Segmenter, excluded: list[NDArray[np.float64]]) -> None:
+        self._inner = inner
+        self._excluded = excluded
+
+    def segment(self, rgb: NDArray[np.uint8], depth_m: NDArray[np.float32]) -> list[Instance]:
+        instances = self._inner.segment(rgb, depth_m)
+        if not self._excluded:
+            return instances
+        h, w = depth_m.shape
+        hidden = np.zeros((h, w), dtype=bool)
+        for inst in instances:
+            if inst.cls != "body":
+                continue
+            for u, v in self._excluded:
+                ui, vi = int(round(u)), int(round(v))
+                if 0 <= vi < h and 0 <= ui < w and inst.mask[vi, ui]:
+                    hidden |= inst.mask
+        return [i for i in instances if not np.any(i.mask & hidden)]
+
+
+class PickRunner:
+    """Runs one pick and records it."""
+
+    def __init__(self, ctx: PickContext, on_phase: PhaseListener) -> None:
+        self.ctx = ctx
+        self._on_phase = on_phase
+        self.plan: Plan | None = None
+        self.perception: PerceptionResult | None = None
+        self.frame: RgbdFrame | None = None
+
+    # -- helpers -------------------------------------------------------------------------------
+
+    def _begin(self, record: PickRecord, phase: PickPhase, **details: Any) -> PhaseTiming:
+        now = self.ctx.clock()
+        if record.phases and record.phases[-1].end_s is None:
+            record.phases[-1].end_s = now
+        timing = PhaseTiming(phase, now)
+        record.phases.append(timing)
+        self._on_phase(phase, details)
+        return timing
+
+    def _end(self, record: PickRecord) -> None:
+        if record.phases and record.phases[-1].end_s is None:
+            record.phases[-1].end_s = self.ctx.clock()
+
+    async def _move(self, motion: Trajectory) -> None:
+        outcome = await self.ctx.robot.execute(motion, timeout_s=motion.duration + _MOTION_TIMEOUT_MARGIN_S)
+        if not outcome.completed:
+            raise PickInterrupted("motion stopped")
+
+    async def move_to_joints(self, q_goal: NDArray[np.float64]) -> None:
+        """A joint motion from the current joints to ``q_goal`` (no-op when already there)."""
+        q_now = self.ctx.robot.state().q
+        if np.max(np.abs(q_now - q_goal)) < 1e-4:
+            return
+        await self._move(plan_joint_motion(q_now, q_goal, self.ctx.planner.joint_limits))
+
+    def _target(
+        self, result: PerceptionResult, frame: RgbdFrame, T_base_ca: NDArray[np.float64]
+    ) -> PickTarget:
+        assert result.centroid_base is not None and result.normal_base is not None and result.produce
+        body_base = transform_points(T_base_ca, result.body_points_ca)
+        obstacles = np.zeros((0, 3))
+        if result.body_mask is not None:
+            cfg = self.ctx.config.perception
+            others = ~_dilate(result.body_mask, 3)
+            pts = backproject_mask(
+                frame.depth_m,
+                others,
+                frame.intrinsics,
+                depth_min_m=cfg.depth_min_m,
+                depth_max_m=cfg.depth_max_m,
+                stride=_OBSTACLE_STRIDE,
+            )
+            all_base = transform_points(T_base_ca, pts.points_ca)
+            table_z = self.ctx.config.planning.table.height_m
+            obstacles = all_base[all_base[:, 2] > table_z + _OBSTACLE_MIN_HEIGHT_M]
+        return PickTarget(
+            produce=result.produce,
+            c_base=result.centroid_base,
+            n_base=result.normal_base,
+            body_points_base=body_base,
+            obstacle_points_base=obstacles,
+            score=float(result.score or 0.0),
+        )
+
+    # -- the cycle -----------------------------------------------------------------------------
+
+    async def run(
+        self,
+        record: PickRecord,
+        *,
+        produce: ProduceKind | None,
+        holder_id: str,
+        T_base_co_star: NDArray[np.float64],
+    ) -> PickRecord:
+        """Run one pick into ``record`` (which it returns); see the module docstring."""
+        ctx = self.ctx
+        t_start = ctx.clock()
+        planner = ctx.planner
+
+        # observe: go to wp0, capture, perceive.
+        self._begin(record, PickPhase.OBSERVE)
+        await self.move_to_joints(planner.q_observe)
+        frame = await ctx.camera.capture(timeout_s=2.0)
+        T_base_ca = fk_flange(ctx.model, ctx.robot.state().q) @ ctx.model.T_co_ca
+        inner = ctx.segmenter if ctx.segmenter is not None else TruthSegmenter.for_frame(frame)
+        segmenter = _ExcludingSegmenter(inner, ctx.excluded_px)
+        with ctx.compute():
+            result = perceive(
+                frame, segmenter, produce=produce, T_base_ca=T_base_ca, cfg=ctx.config.perception
+            )
+        self.frame, self.perception = frame, result
+        record.perception = result.to_json()
+        if ctx.truth_hook is not None:
+            record.truth = ctx.truth_hook(frame, result)
+        if result.status != "ok":
+            self._end(record)
+            record.outcome = PickOutcome(result.status)
+            record.reason = result.reason
+            record.cycle_s = ctx.clock() - t_start
+            return record
+        record.produce = result.produce
+
+        t_plan = time.perf_counter()
+        with ctx.compute():
+            target = self._target(result, frame, T_base_ca)
+            plan = planner.plan_pick(target, holder_id, T_base_co_star, q_start=ctx.robot.state().q)
+        record.perception["plan_ms"] = (time.perf_counter() - t_plan) * 1e3
+        if isinstance(plan, PlanFailure):
+            self._end(record)
+            record.outcome = PickOutcome.PLAN_FAILED
+            record.reason = f"{plan.reason}: {plan.detail}"
+            record.plan = {"rejections": [r.__dict__ for r in plan.rejections], "plan_ms": plan.plan_ms}
+            record.cycle_s = ctx.clock() - t_start
+            if result.body_mask is not None:
+                vs, us = np.nonzero(result.body_mask)
+                ctx.excluded_px.append(np.array([us.mean(), vs.mean()]))
+            return record
+        self.plan = plan
+        record.plan = plan.summary()
+        profile = plan.profile
+
+        await ctx.gripper.open()
+        self._begin(record, PickPhase.APPROACH, plan=plan)
+        await self._move(plan.segment("approach").motion)
+        self._begin(record, PickPhase.DESCEND)
+        await self._move(plan.segment("descend").motion)
+        self._begin(record, PickPhase.GRASP)
+        grasp = await ctx.gripper.grasp(force_pct=profile.grasp_force_pct, speed_pct=profile.grasp_speed_pct)
+        self._begin(record, PickPhase.LIFT)
+        await self._move(plan.segment("lift").motion)
+        if not grasp.holding:
+            self._begin(record, PickPhase.HOME)
+            await ctx.gripper.open()
+            await self.move_to_joints(planner.q_observe)
+            self._end(record)
+            record.outcome = PickOutcome.GRASP_MISSED
+            record.reason = f"gripper closed to {grasp.width_m * 1000:.1f} mm without an object"
+            record.cycle_s = ctx.clock() - t_start
+            return record
+        self._begin(record, PickPhase.REORIENT)
+        await self._move(plan.segment("reorient").motion)
+        self._begin(record, PickPhase.TRANSFER)
+        await self._move(plan.segment("transfer").motion)
+        self._begin(record, PickPhase.PLACE)
+        await self._move(plan.segment("place").motion)
+        self._begin(record, PickPhase.RELEASE)
+        await ctx.gripper.open()
+        self._begin(record, PickPhase.RETREAT)
+        await self._move(plan.segment("retreat").motion)
+        self._begin(record, PickPhase.HOME)
+        await self._move(plan.segment("home").motion)
+        self._end(record)
+        record.cycle_s = ctx.clock() - t_start
+        ctx.excluded_px.clear()  # the table changed
+
+        score = ctx.score_hook() if ctx.score_hook is not None else None
+        if score is None:
+            record.outcome = PickOutcome.PLACED
+            record.reason = f"placed into {holder_id}"
+        else:
+            record.score = score
+            ok = bool(score.get("success"))
+            record.outcome = PickOutcome.SUCCESS if ok else PickOutcome.MISPLACED
+            record.reason = "placed root-down" if ok else str(score.get("reason"))
+        return record
+
+
+def _dilate(mask: NDArray[np.bool_], px: int) -> NDArray[np.bool_]:
+    import cv2
+
+    kernel = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
+    return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)

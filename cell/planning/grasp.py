@@ -1,0 +1,232 @@
+"""Grasp candidates and their validity checks, before any motion (DESIGN "Grasp and placement").
+
+Gripper frame ``g``: z = approach (out of the flange), x = closing axis, TCP midway between the
+fingertips. Candidates, in the order they are tried:
+
+* ``top_down``: z_g straight down, the closing axis perpendicular to the horizontal projection of
+  ``n`` (a fixed yaw when ``n`` is near vertical), then other wrist yaws;
+* ``side``: the approach perpendicular to ``n``, the steepest such direction first, then rolled
+  about ``n``; the closing axis is perpendicular to both ``n`` and the approach, so the root ends
+  on the gripper's y-axis and the produce can be turned root-down at the holder with the gripper
+  horizontal. This is what a root facing up needs: a top-down grasp would have to place from
+  below the holder;
+* ``along_normal``: the paper's literal ``F_g = F_t`` (z_g along ``n`` at ``p_t``).
+
+The TCP goes to the estimated body centre (plus the profile's ``grasp_depth_m`` along z_g),
+except for ``along_normal``, which uses ``p_t`` as the paper does.
+
+A candidate is rejected, with the reason, when the produce is wider along the closing axis than
+the stroke, when the body is not between the finger pads, when a finger or the gripper body
+would go below the table, or when a neighbour's points lie in the volume the open fingers sweep
+on the way in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..config import FingerGeometryConfig, PlanningConfig, ProduceProfile
+from ..pose import rot_z
+from .target import BodyEstimate, PickTarget, frame_from_z, target_frame
+
+__all__ = ["GraspMode", "GraspReject", "GraspCandidate", "GraspCheck", "grasp_candidates", "check_grasp"]
+
+GraspMode = Literal["top_down", "side", "along_normal"]
+GraspReject = Literal[
+    "too_wide", "too_small", "not_enclosed", "table_collision", "neighbour_in_fingers", "place_upward"
+]
+
+_STROKE_MARGIN_M = 0.002
+_NEIGHBOUR_MARGIN_M = 0.003
+
+
+@dataclass(frozen=True)
+class GraspCandidate:
+    """One way to grasp: the TCP pose ``T_base_g`` at the grasp (wp2) and how it was made."""
+
+    mode: GraspMode
+    label: str
+    T_base_g: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class GraspCheck:
+    """Verdict on a candidate: ``ok``, or ``reason`` + ``detail``; ``width_m`` along x_g."""
+
+    ok: bool
+    width_m: float
+    reason: GraspReject | None = None
+    detail: str = ""
+
+
+def _rotation_about(axis: NDArray[np.float64], angle: float) -> NDArray[np.float64]:
+    a = axis / np.linalg.norm(axis)
+    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+
+
+def _pose(R: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray[np.float64]:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = p
+    return T
+
+
+def _clear_of_table(
+    T: NDArray[np.float64], body: BodyEstimate, planning: PlanningConfig, stroke_m: float
+) -> NDArray[np.float64]:
+    """Raise the TCP (in base z) just enough for the open fingertips to clear the table.
+
+    Small produce are lower than the finger pads are tall; lifting the grasp by up to 40 % of the
+    body radius keeps the body between the pads (:func:`check_grasp` verifies it).
+    """
+    limit = planning.table.height_m + planning.table_clearance_m + 0.001
+    lowest = min(
+        float(_box_corners(T, centre, half)[:, 2].min())
+        for centre, half in _finger_boxes(T, stroke_m, planning.fingers)
+    )
+    lift = limit - lowest
+    if 0.0 < lift <= 0.4 * body.radius_m:
+        T = T.copy()
+        T[2, 3] += lift
+    return T
+
+
+def grasp_candidates(
+    target: PickTarget,
+    body: BodyEstimate,
+    profile: ProduceProfile,
+    planning: PlanningConfig,
+    stroke_m: float = 0.05,
+) -> Iterator[GraspCandidate]:
+    """Every candidate for ``target`` in the order they are tried (see the module docstring)."""
+    n = target.n_base
+    down = np.array([0.0, 0.0, -1.0])
+    if planning.grasp_mode == "along_normal":
+        T_t = target_frame(target.c_base, n, profile.root_offset_m)
+        yield GraspCandidate("along_normal", "F_g = F_t", T_t)
+        return
+
+    # Top-down: closing axis perpendicular to the horizontal projection of n.
+    n_h = np.array([n[0], n[1], 0.0])
+    if np.linalg.norm(n_h) < math.sin(math.radians(planning.near_vertical_deg)):
+        x0 = rot_z(math.radians(planning.fixed_yaw_deg)) @ np.array([1.0, 0.0, 0.0])
+    else:
+        x0 = np.cross([0.0, 0.0, 1.0], n_h / np.linalg.norm(n_h))
+    for yaw_deg in planning.top_down_yaws_deg:
+        x = rot_z(math.radians(yaw_deg)) @ x0
+        R = frame_from_z(down, x)
+        p = body.center_base + profile.grasp_depth_m * R[:, 2]
+        T = _clear_of_table(_pose(R, p), body, planning, stroke_m)
+        yield GraspCandidate("top_down", f"top-down yaw {yaw_deg:+.0f}°", T)
+
+    # Side: approach perpendicular to n, steepest first.
+    d0 = down - (down @ n) * n
+    if np.linalg.norm(d0) < 1e-6:  # n vertical: approach horizontally, away from the robot base
+        radial = np.array([body.center_base[0], body.center_base[1], 0.0])
+        d0 = radial / np.linalg.norm(radial) if np.linalg.norm(radial) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    d0 = d0 / np.linalg.norm(d0)
+    for roll_deg in planning.side_rolls_deg:
+        z = _rotation_about(n, math.radians(roll_deg)) @ d0
+        x = np.cross(z, n)
+        for flip in (1.0, -1.0):
+            R = frame_from_z(z, flip * x)
+            p = body.center_base + profile.grasp_depth_m * R[:, 2]
+            label = f"side roll {roll_deg:+.0f}°{' flipped' if flip < 0 else ''}"
+            yield GraspCandidate("side", label, _clear_of_table(_pose(R, p), body, planning, stroke_m))
+
+
+def _finger_boxes(
+    T_base_g: NDArray[np.float64], opening_m: float, fingers: FingerGeometryConfig, *, back_m: float = 0.0
+) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """The two finger volumes as (centre in g, half extents) boxes, optionally swept back along −z_g."""
+    half_x = fingers.thickness_m / 2.0
+    x_c = opening_m / 2.0 + half_x
+    z_tip = fingers.pad_height_m / 2.0
+    z_root = z_tip - fingers.length_m - back_m
+    z_c = (z_tip + z_root) / 2.0
+    half = np.array([half_x, fingers.width_m / 2.0, (z_tip - z_root) / 2.0])
+    return [(np.array([s * x_c, 0.0, z_c]), half) for s in (1.0, -1.0)]
+
+
+def _box_corners(
+    T: NDArray[np.float64], center: NDArray[np.float64], half: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+    local = center + signs * half
+    return local @ T[:3, :3].T + T[:3, 3]
+
+
+def _body_cylinder_lowest_z(T: NDArray[np.float64], fingers: FingerGeometryConfig) -> float:
+    """Lowest point of the gripper body (a cylinder of radius r behind the fingers, 0.08 m long)."""
+    z_front = fingers.pad_height_m / 2.0 - fingers.length_m
+    R = T[:3, :3]
+    # Lowest point of a circle of radius r in the x–y plane of g: centre z − r·|horizontal part|.
+    xy_vertical = math.hypot(R[2, 0], R[2, 1])
+    lowest = math.inf
+    for z_local in (z_front, z_front - 0.08):
+        centre_z = T[2, 3] + R[2, 2] * z_local
+        lowest = min(lowest, centre_z - fingers.body_radius_m * xy_vertical)
+    return lowest
+
+
+def check_grasp(
+    candidate: GraspCandidate,
+    target: PickTarget,
+    body: BodyEstimate,
+    profile: ProduceProfile,
+    planning: PlanningConfig,
+    stroke_m: float,
+) -> GraspCheck:
+    """Check one candidate against the stroke, enclosure, table and neighbours (no motion)."""
+    T = candidate.T_base_g
+    R, p = T[:3, :3], T[:3, 3]
+    fingers = planning.fingers
+    local = (target.body_points_base - p) @ R  # body points in g
+    width = float(local[:, 0].max() - local[:, 0].min()) if local.shape[0] else 0.0
+    if width > stroke_m - _STROKE_MARGIN_M:
+        return GraspCheck(False, width, "too_wide", f"{width * 1000:.1f} mm along the closing axis > stroke")
+    lo, hi = profile.diameter_range_m
+    if 2.0 * body.radius_m < lo:
+        return GraspCheck(
+            False, width, "too_small", f"body {2000 * body.radius_m:.1f} mm < {lo * 1000:.0f} mm"
+        )
+    if 2.0 * body.radius_m > hi:
+        return GraspCheck(
+            False, width, "too_wide", f"body {2000 * body.radius_m:.1f} mm > {hi * 1000:.0f} mm"
+        )
+
+    centre_g = R.T @ (body.center_base - p)
+    if abs(centre_g[1]) > fingers.width_m / 2.0 + 0.5 * body.radius_m or abs(centre_g[2]) > body.radius_m:
+        return GraspCheck(False, width, "not_enclosed", "the body centre is not between the finger pads")
+
+    table_z = planning.table.height_m + planning.table_clearance_m
+    for centre, half in _finger_boxes(T, stroke_m, fingers):
+        lowest = float(_box_corners(T, centre, half)[:, 2].min())
+        if lowest < table_z:
+            return GraspCheck(
+                False, width, "table_collision", f"fingertip {1000 * (lowest - table_z):+.1f} mm"
+            )
+    body_low = _body_cylinder_lowest_z(T, fingers)
+    if body_low < table_z:
+        return GraspCheck(
+            False, width, "table_collision", f"gripper body {1000 * (body_low - table_z):+.1f} mm"
+        )
+
+    obstacles = target.obstacle_points_base
+    if obstacles.shape[0]:
+        local_obs = (obstacles - p) @ R
+        for centre, half in _finger_boxes(T, stroke_m, fingers, back_m=planning.approach_distance_m):
+            inside = np.all(np.abs(local_obs - centre) <= half + _NEIGHBOUR_MARGIN_M, axis=1)
+            count = int(np.count_nonzero(inside))
+            if count > 3:
+                return GraspCheck(
+                    False, width, "neighbour_in_fingers", f"{count} points of a neighbour in a finger's path"
+                )
+    return GraspCheck(True, width)

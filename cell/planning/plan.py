@@ -1,0 +1,431 @@
+"""One pick, planned whole: grasp, placement, waypoints wp0…wp5, IK and every trajectory.
+
+:meth:`Planner.plan_pick` tries the grasp candidates in order (:mod:`.grasp`) and keeps the first
+whose grasp checks pass, whose placement is feasible (:mod:`.placement`) and whose every segment
+can be reached inside the joint limits. The result is one :class:`Plan` that holds every frame,
+joint target and trajectory, so the state machine can execute it and the viewer and the pick
+records can show it; or a :class:`PlanFailure` that lists why each candidate was rejected.
+
+Waypoints (TCP ``g`` and flange ``co`` poses in ``base``, joints in rad):
+
+* ``wp0`` observe (fixed, from config) → ``wp1`` back from the grasp along the approach axis →
+  ``wp2`` grasp (straight descent) → close → straight back to ``wp1`` → ``wp3`` reorientation
+  (the placement orientation is set here and kept) → ``wp4`` above the holder → ``wp5`` place
+  (straight down; falls back to joint motion when the line is infeasible, paper Fig. 6) → open →
+  ``retreat`` straight up → ``wp0``.
+
+IK: every Cartesian target takes the in-limit solution nearest the previous waypoint's joints.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..config import CellConfig, HolderConfig, ProduceProfile
+from ..devices import Trajectory
+from ..kinematics import Fr5Model, fk_flange, ik_nearest
+from ..motion import (
+    CartesianLimits,
+    JointLimits,
+    LinearMotion,
+    LineOptions,
+    plan_joint_motion,
+    plan_linear_motion,
+)
+from ..motion.fr5_line_kinematics import Fr5LineKinematics, fr5_joint_limits
+from ..pose import invert_transform
+from .grasp import GraspCandidate, check_grasp, grasp_candidates
+from .placement import (
+    connector_pose,
+    holder_gripper_point,
+    place_elevation,
+    placement_rotations,
+    root_in_gripper,
+)
+from .target import BodyEstimate, PickTarget, PlanningError, fit_body, target_frame
+
+__all__ = ["Phase", "Waypoint", "Segment", "Rejection", "Plan", "PlanFailure", "Planner"]
+
+Phase = Literal["approach", "descend", "lift", "reorient", "transfer", "place", "retreat", "home"]
+MOTION_PHASES: tuple[Phase, ...] = (
+    "approach",
+    "descend",
+    "lift",
+    "reorient",
+    "transfer",
+    "place",
+    "retreat",
+    "home",
+)
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A named pose with its joint target: ``T_base_g`` (TCP), ``T_base_co`` (flange), ``q`` (rad)."""
+
+    name: str
+    T_base_g: NDArray[np.float64]
+    T_base_co: NDArray[np.float64]
+    q: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Segment:
+    """The motion of one pick phase.
+
+    Attributes:
+        phase: which pick phase runs it.
+        kind: ``joint`` (jerk-limited joint motion), ``line`` (straight TCP line) or
+            ``line_fallback`` (the straight line was infeasible; joint motion that may arc).
+        motion: what the robot executes (``duration``, ``sample(rate)``).
+        q_start: (6,) rad. q_end: (6,) rad.
+        detail: why a line fell back, for the operator.
+    """
+
+    phase: Phase
+    kind: Literal["joint", "line", "line_fallback"]
+    motion: Trajectory
+    q_start: NDArray[np.float64]
+    q_end: NDArray[np.float64]
+    detail: str = ""
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.motion.duration)
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """Why a candidate was not used: ``stage`` is grasp / placement / ik / motion."""
+
+    candidate: str
+    stage: Literal["grasp", "placement", "ik", "motion"]
+    reason: str
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Everything about one planned pick (frames in ``base``, m; joints rad; times s)."""
+
+    target: PickTarget
+    body: BodyEstimate
+    T_base_t: NDArray[np.float64]
+    """The paper's target frame: ``p_t = c + δ·n``, z along ``n``."""
+    grasp: GraspCandidate
+    grasp_width_m: float
+    n_g: NDArray[np.float64]
+    """Root direction in the gripper frame at grasp time."""
+    holder_id: str
+    p_g_star: NDArray[np.float64]
+    """Taught gripper placement point."""
+    place_yaw_deg: float
+    waypoints: dict[str, Waypoint]
+    segments: tuple[Segment, ...]
+    profile: ProduceProfile
+    rejections: tuple[Rejection, ...] = ()
+    plan_ms: float = 0.0
+
+    def segment(self, phase: Phase) -> Segment:
+        for seg in self.segments:
+            if seg.phase == phase:
+                return seg
+        raise KeyError(phase)
+
+    @property
+    def motion_duration_s(self) -> float:
+        """Sum of every segment's duration (gripper time excluded)."""
+        return float(sum(s.duration_s for s in self.segments))
+
+    def summary(self) -> dict[str, object]:
+        """A JSON-ready digest for pick records and the viewer."""
+        return {
+            "grasp": {"mode": self.grasp.mode, "label": self.grasp.label, "width_m": self.grasp_width_m},
+            "holder": self.holder_id,
+            "place_yaw_deg": self.place_yaw_deg,
+            "T_base_t": self.T_base_t.tolist(),
+            "n_g": self.n_g.tolist(),
+            "body": {"center_base": self.body.center_base.tolist(), "radius_m": self.body.radius_m},
+            "waypoints": {
+                name: {"T_base_g": wp.T_base_g.tolist(), "q": wp.q.tolist()}
+                for name, wp in self.waypoints.items()
+            },
+            "segments": [
+                {"phase": s.phase, "kind": s.kind, "duration_s": s.duration_s, "detail": s.detail}
+                for s in self.segments
+            ],
+            "rejections": [r.__dict__ for r in self.rejections],
+            "plan_ms": self.plan_ms,
+        }
+
+
+@dataclass(frozen=True)
+class PlanFailure:
+    """No candidate worked. ``reason`` is the deciding one; ``rejections`` has them all."""
+
+    reason: str
+    detail: str
+    rejections: tuple[Rejection, ...] = field(default_factory=tuple)
+    plan_ms: float = 0.0
+
+
+def _shifted(T: NDArray[np.float64], offset_base: ArrayLike) -> NDArray[np.float64]:
+    out = T.copy()
+    out[:3, 3] = T[:3, 3] + np.asarray(offset_base, dtype=np.float64)
+    return out
+
+
+class _Reject(Exception):  # noqa: N818 - internal control flow
+    def __init__(
+        self, stage: Literal["grasp", "placement", "ik", "motion"], reason: str, detail: str = ""
+    ) -> None:
+        self.stage, self.reason, self.detail = stage, reason, detail
+
+
+class Planner:
+    """Plans picks for one cell: the FR5 model, its limits and the planning config.
+
+    Args:
+        model: the FR5 model (``T_co_g`` included).
+        config: the cell config (``planning``, ``motion``).
+        stroke_m: the gripper's stroke.
+    """
+
+    def __init__(self, model: Fr5Model, config: CellConfig, *, stroke_m: float) -> None:
+        self.model = model
+        self.config = config
+        self.planning = config.planning
+        self.stroke_m = stroke_m
+        self.joint_limits: JointLimits = fr5_joint_limits(model, config.motion)
+        self.cartesian_limits = CartesianLimits.from_config(config.motion)
+        self.kinematics = Fr5LineKinematics(model)
+        self.line_options = LineOptions(
+            rate_hz=config.motion.control_rate_hz, line_tolerance_m=config.motion.line_tolerance_m
+        )
+        home = np.asarray(config.motion.home_joints_rad, dtype=np.float64)
+        T_obs = self.planning.observe_flange_pose.matrix()
+        ik = ik_nearest(model, T_obs, home)
+        if not ik.ok or ik.q is None:
+            raise PlanningError(f"planning.observe_flange_pose is not reachable: {ik.message}")
+        self.q_observe: NDArray[np.float64] = ik.q
+        self.T_base_co_observe = fk_flange(model, ik.q)
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    def observe_waypoint(self) -> Waypoint:
+        T_co = self.T_base_co_observe
+        return Waypoint("wp0", T_co @ self.model.T_co_g, T_co, self.q_observe.copy())
+
+    def _ik(self, name: str, T_base_g: NDArray[np.float64], q_ref: NDArray[np.float64]) -> Waypoint:
+        T_co = T_base_g @ self.model.T_g_co
+        ik = ik_nearest(self.model, T_co, q_ref)
+        if not ik.ok or ik.q is None:
+            raise _Reject("ik", str(ik.reason), f"{name}: {ik.message}")
+        return Waypoint(name, T_base_g, T_co, ik.q)
+
+    def _joint(self, phase: Phase, q0: NDArray[np.float64], q1: NDArray[np.float64]) -> Segment:
+        try:
+            traj = plan_joint_motion(q0, q1, self.joint_limits)
+        except Exception as exc:  # MotionError: a limit or ruckig refusal
+            raise _Reject("motion", "joint_motion", f"{phase}: {exc}") from None
+        return Segment(phase, "joint", traj, q0, q1)
+
+    def _line(self, phase: Phase, q0: NDArray[np.float64], T_goal_g: NDArray[np.float64]) -> Segment:
+        motion: LinearMotion = plan_linear_motion(
+            q0,
+            T_goal_g,
+            self.kinematics,
+            self.joint_limits,
+            self.cartesian_limits,
+            T_co_tcp=self.model.T_co_g,
+            options=self.line_options,
+        )
+        if motion.kind == "none" or motion.q_goal is None:
+            raise _Reject("motion", "unreachable", f"{phase}: {motion.detail}")
+        kind: Literal["line", "line_fallback"] = "line" if motion.kind == "line" else "line_fallback"
+        return Segment(phase, kind, motion, q0, motion.q_goal, "" if kind == "line" else motion.detail)
+
+    # -- planning ----------------------------------------------------------------------------
+
+    def plan_pick(
+        self,
+        target: PickTarget,
+        holder_id: str,
+        holder: HolderConfig | NDArray[np.float64],
+        *,
+        q_start: ArrayLike | None = None,
+    ) -> Plan | PlanFailure:
+        """Plan one pick of ``target`` into a holder.
+
+        Args:
+            target: the produce as perceived (``base`` frame).
+            holder_id: the holder's id (recorded in the plan).
+            holder: its config, or its taught flange pose ``T_base_co*`` (4, 4).
+            q_start: joints the pick starts from (default: the observation pose wp0).
+
+        Returns:
+            A :class:`Plan`, or a :class:`PlanFailure` with every rejection.
+        """
+        t0 = time.perf_counter()
+        profile = self.planning.profiles.get(target.produce)
+        if profile is None:
+            return PlanFailure("no_profile", f"no produce profile for {target.produce!r}")
+        try:
+            body = fit_body(target.body_points_base)
+        except PlanningError as exc:
+            return PlanFailure("body_fit", str(exc), plan_ms=(time.perf_counter() - t0) * 1e3)
+        T_star = (
+            holder.flange_pose.matrix()
+            if isinstance(holder, HolderConfig)
+            else np.asarray(holder, dtype=float)
+        )
+        p_g_star = holder_gripper_point(T_star, self.model.T_co_g)
+        R_taught_g = (T_star @ self.model.T_co_g)[:3, :3]
+        wp0 = self.observe_waypoint()
+        q0 = wp0.q if q_start is None else np.asarray(q_start, dtype=np.float64)
+        T_t = target_frame(target.c_base, target.n_base, profile.root_offset_m)
+
+        rejections: list[Rejection] = []
+        for candidate in grasp_candidates(target, body, profile, self.planning, self.stroke_m):
+            check = check_grasp(candidate, target, body, profile, self.planning, self.stroke_m)
+            if not check.ok:
+                rejections.append(Rejection(candidate.label, "grasp", str(check.reason), check.detail))
+                continue
+            try:
+                plan = self._plan_candidate(
+                    candidate,
+                    check.width_m,
+                    target,
+                    body,
+                    profile,
+                    T_t,
+                    holder_id,
+                    p_g_star,
+                    R_taught_g,
+                    wp0,
+                    q0,
+                )
+            except _Reject as rej:
+                rejections.append(Rejection(candidate.label, rej.stage, rej.reason, rej.detail))
+                continue
+            ms = (time.perf_counter() - t0) * 1e3
+            return Plan(**{**plan.__dict__, "rejections": tuple(rejections), "plan_ms": ms})
+        ms = (time.perf_counter() - t0) * 1e3
+        deciding = rejections[0] if rejections else Rejection("-", "grasp", "no_candidates")
+        reasons = sorted({r.reason for r in rejections})
+        return (
+            PlanFailure(
+                "no_valid_grasp",
+                f"{len(rejections)} candidates rejected ({', '.join(reasons)})",
+                tuple(rejections),
+                ms,
+            )
+            if rejections
+            else PlanFailure(deciding.reason, "no grasp candidates", (), ms)
+        )
+
+    def _plan_candidate(
+        self,
+        candidate: GraspCandidate,
+        width_m: float,
+        target: PickTarget,
+        body: BodyEstimate,
+        profile: ProduceProfile,
+        T_t: NDArray[np.float64],
+        holder_id: str,
+        p_g_star: NDArray[np.float64],
+        R_taught_g: NDArray[np.float64],
+        wp0: Waypoint,
+        q_start: NDArray[np.float64],
+    ) -> Plan:
+        planning = self.planning
+        T_g2 = candidate.T_base_g
+        z_g = T_g2[:3, 2]
+        n_g = root_in_gripper(T_g2[:3, :3], target.n_base)
+
+        # Placement feasibility depends only on the grasp: where z_g ends once n_g points down.
+        elevation = math.degrees(place_elevation(next(placement_rotations(R_taught_g, n_g, (0.0,)))[1]))
+        if elevation > planning.max_place_elevation_deg + 1e-6:
+            raise _Reject(
+                "placement", "place_upward", f"gripper would point {elevation:.0f}° up at the holder"
+            )
+
+        wp1 = self._ik("wp1", _shifted(T_g2, -planning.approach_distance_m * z_g), q_start)
+        wp2 = self._ik("wp2", T_g2, wp1.q)
+
+        place: tuple[float, Waypoint, Waypoint, Waypoint] | None = None
+        last_reject: _Reject | None = None
+        for yaw, R_place in placement_rotations(R_taught_g, n_g, planning.place_yaws_deg):
+            T_g5 = np.eye(4)
+            T_g5[:3, :3] = R_place
+            T_g5[:3, 3] = p_g_star
+            # Equation 3: the connector pose from the placement orientation (kept from wp3 on).
+            T_co5 = connector_pose(p_g_star, R_place, self.model.T_co_g)
+            assert np.allclose(T_co5 @ self.model.T_co_g, T_g5)
+            T_g4 = _shifted(T_g5, [0.0, 0.0, planning.place_approach_height_m])
+            mid = 0.5 * (wp1.T_base_g[:3, 3] + T_g4[:3, 3])
+            T_g3 = T_g5.copy()
+            T_g3[:3, 3] = [mid[0], mid[1], planning.table.height_m + planning.transfer_height_m]
+            try:
+                wp3 = self._ik("wp3", T_g3, wp1.q)
+                wp4 = self._ik("wp4", T_g4, wp3.q)
+                wp5 = self._ik("wp5", T_g5, wp4.q)
+            except _Reject as rej:
+                last_reject = rej
+                continue
+            place = (yaw, wp3, wp4, wp5)
+            break
+        if place is None:
+            assert last_reject is not None
+            raise _Reject("placement", "unreachable", f"no placement yaw reachable ({last_reject.detail})")
+        yaw, wp3, wp4, wp5 = place
+        T_gr = _shifted(wp5.T_base_g, [0.0, 0.0, planning.retreat_height_m])
+        retreat = self._ik("retreat", T_gr, wp5.q)
+
+        segments: list[Segment] = []
+        segments.append(self._joint("approach", q_start, wp1.q))
+        descend = self._line("descend", wp1.q, wp2.T_base_g)
+        if descend.kind != "line":
+            raise _Reject("motion", "descent_not_straight", descend.detail)
+        segments.append(descend)
+        lift = self._line("lift", descend.q_end, wp1.T_base_g)
+        segments.append(lift)
+        segments.append(self._joint("reorient", lift.q_end, wp3.q))
+        segments.append(self._joint("transfer", wp3.q, wp4.q))
+        place_seg = self._line("place", wp4.q, wp5.T_base_g)
+        segments.append(place_seg)
+        retreat_seg = self._line("retreat", place_seg.q_end, retreat.T_base_g)
+        segments.append(retreat_seg)
+        segments.append(self._joint("home", retreat_seg.q_end, wp0.q))
+
+        waypoints = {wp.name: wp for wp in (wp0, wp1, wp2, wp3, wp4, wp5, retreat)}
+        return Plan(
+            target=target,
+            body=body,
+            T_base_t=T_t,
+            grasp=candidate,
+            grasp_width_m=width_m,
+            n_g=n_g,
+            holder_id=holder_id,
+            p_g_star=p_g_star,
+            place_yaw_deg=yaw,
+            waypoints=waypoints,
+            segments=tuple(segments),
+            profile=profile,
+        )
+
+
+def tcp_of(model: Fr5Model, q: ArrayLike) -> NDArray[np.float64]:
+    """``T_base_g`` of joints ``q`` (FK of the flange times ``T_co_g``)."""
+    return fk_flange(model, q) @ model.T_co_g
+
+
+def flange_of(model: Fr5Model, T_base_g: ArrayLike) -> NDArray[np.float64]:
+    """``T_base_co`` for a TCP pose."""
+    return np.asarray(T_base_g, dtype=np.float64) @ invert_transform(model.T_co_g)

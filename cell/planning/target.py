@@ -1,0 +1,133 @@
+"""What the planner is given about one produce, and the paper's target frame.
+
+A :class:`PickTarget` is built from a perception result: the root centroid ``c`` and outward
+normal ``n`` in ``base``, the body's 3-D points, and the points of everything else above the
+table (neighbours the fingers must not hit). The body centre and radius come from a linear
+least-squares sphere fit to the body points (produce are close to spheres; the visible cap
+constrains the centre well).
+
+The paper's target frame (§III-B): ``p_t = c + δ·n`` with its z-axis along ``n``
+(:func:`target_frame`); it is kept in every plan and drawn in the 3-D view.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import CellError
+from ..rgbd import ProduceKind
+
+__all__ = ["PlanningError", "PickTarget", "BodyEstimate", "fit_body", "target_frame", "frame_from_z"]
+
+
+class PlanningError(CellError, ValueError):
+    """Malformed planning input (non-finite vectors, too few body points)."""
+
+
+@dataclass(frozen=True, slots=True)
+class BodyEstimate:
+    """Sphere fit to the visible body points: centre (3,) in ``base`` and radius, m."""
+
+    center_base: NDArray[np.float64]
+    radius_m: float
+    rms_m: float
+
+
+def fit_body(points_base: ArrayLike) -> BodyEstimate:
+    """Least-squares sphere through the body points (algebraic fit, then the geometric radius).
+
+    Solves ``|p|² = 2 p·o + (r² − |o|²)`` for the centre ``o`` in the least-squares sense.
+
+    Raises:
+        PlanningError: fewer than 10 finite points, or a degenerate (planar) set.
+    """
+    P = np.asarray(points_base, dtype=np.float64).reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    if P.shape[0] < 10:
+        raise PlanningError(f"body fit needs at least 10 points, got {P.shape[0]}")
+    mean = P.mean(axis=0)
+    Q = P - mean
+    A = np.hstack([2.0 * Q, np.ones((Q.shape[0], 1))])
+    b = np.einsum("ij,ij->i", Q, Q)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    center = mean + sol[:3]
+    dist = np.linalg.norm(P - center, axis=1)
+    radius = float(dist.mean())
+    if not np.isfinite(radius) or radius <= 0.0 or radius > 1.0:
+        raise PlanningError("body points are degenerate (no sphere fits them)")
+    return BodyEstimate(
+        center_base=center, radius_m=radius, rms_m=float(np.sqrt(np.mean((dist - radius) ** 2)))
+    )
+
+
+def frame_from_z(z: ArrayLike, x_hint: ArrayLike) -> NDArray[np.float64]:
+    """A rotation whose z-axis is ``z`` and whose x-axis is ``x_hint`` made orthogonal to it.
+
+    Raises:
+        PlanningError: ``x_hint`` is (nearly) parallel to ``z``.
+    """
+    zz = np.asarray(z, dtype=np.float64)
+    zz = zz / np.linalg.norm(zz)
+    x = np.asarray(x_hint, dtype=np.float64)
+    x = x - (x @ zz) * zz
+    norm = np.linalg.norm(x)
+    if norm < 1e-9:
+        raise PlanningError("x_hint is parallel to z")
+    x = x / norm
+    y = np.cross(zz, x)
+    return np.column_stack([x, y, zz])
+
+
+def target_frame(c_base: ArrayLike, n_base: ArrayLike, delta_m: float) -> NDArray[np.float64]:
+    """The paper's target frame ``T_base_t``: origin ``p_t = c + δ·n``, z-axis along ``n``.
+
+    The x-axis is the horizontal direction perpendicular to ``n`` (base x when ``n`` is
+    vertical), so the frame is defined for every normal.
+    """
+    c = np.asarray(c_base, dtype=np.float64)
+    n = np.asarray(n_base, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    x_hint = np.cross([0.0, 0.0, 1.0], n)
+    if np.linalg.norm(x_hint) < 1e-6:
+        x_hint = np.array([1.0, 0.0, 0.0])
+    T = np.eye(4)
+    T[:3, :3] = frame_from_z(n, x_hint)
+    T[:3, 3] = c + delta_m * n
+    return T
+
+
+@dataclass(frozen=True)
+class PickTarget:
+    """One produce to pick, as perception saw it (all in ``base``, metres).
+
+    Attributes:
+        produce: tomato or onion.
+        c_base: (3,) root centroid.
+        n_base: (3,) unit outward root normal.
+        body_points_base: (N, 3) the body's visible surface points.
+        obstacle_points_base: (M, 3) other points above the table (neighbours).
+        score: detection confidence.
+    """
+
+    produce: ProduceKind
+    c_base: NDArray[np.float64]
+    n_base: NDArray[np.float64]
+    body_points_base: NDArray[np.float64]
+    obstacle_points_base: NDArray[np.float64]
+    score: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("c_base", "n_base"):
+            v = np.asarray(getattr(self, name), dtype=np.float64).reshape(3)
+            if not np.all(np.isfinite(v)):
+                raise PlanningError(f"{name} must be finite")
+            object.__setattr__(self, name, v)
+        norm = float(np.linalg.norm(self.n_base))
+        if abs(norm - 1.0) > 1e-3:
+            raise PlanningError(f"n_base must be a unit vector (norm {norm:.4f})")
+        object.__setattr__(self, "n_base", self.n_base / norm)
+        for name in ("body_points_base", "obstacle_points_base"):
+            object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=np.float64).reshape(-1, 3))

@@ -1,0 +1,225 @@
+"""Assembling a cell from its configuration: the one place that picks drivers and wires them.
+
+:func:`build_sim_cell` builds the complete simulated cell — simulated FR5, gripper and D405 on a
+shared :class:`~rog_cell.cell.sim.clock.SimClock`, and a :class:`~rog_cell.cell.sim.world.SimWorld`
+that knows the ground truth and scores every placement — around the real
+:class:`~rog_cell.cell.controller.CellController`. The service and the ``demo`` command both use
+it. (The FR5-over-the-wire drivers come with the hardware issue and plug in here.)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rog_cell.cell.config import CellConfig, RobotSimConfig
+from rog_cell.cell.controller import CellController
+from rog_cell.cell.errors import ConfigError
+from rog_cell.cell.events import EventBus
+from rog_cell.cell.jobs import InMemoryJobQueue, JobQueue
+from rog_cell.cell.kinematics import Fr5Model, fk_flange, load_fr5_model
+from rog_cell.cell.perception.pipeline import PerceptionResult
+from rog_cell.cell.perception.segmentation import Segmenter, make_segmenter
+from rog_cell.cell.pick import PickContext
+from rog_cell.cell.planning import Planner, holder_gripper_point
+from rog_cell.cell.pose import angle_between
+from rog_cell.cell.rgbd import RgbdFrame
+from rog_cell.cell.sim.clock import SimClock
+from rog_cell.cell.sim.scene import Scene, generate_scene
+from rog_cell.cell.sim.world import Disturbance, HolderSite, SimWorld
+from rog_cell.drivers.camera.sim import SimD405
+from rog_cell.drivers.gripper.sim import SimGripper
+from rog_cell.drivers.robot.sim import SimRobot
+
+__all__ = ["SimCell", "SceneSpec", "build_sim_cell", "make_scene"]
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """What the simulated table holds: produce kind, how many, and root tilt bounds (degrees)."""
+
+    kind: str = "mixed"
+    count: int = 1
+    min_root_tilt_deg: float = 30.0
+    max_root_tilt_deg: float = 70.0
+
+
+def make_scene(config: CellConfig, spec: SceneSpec, seed: int) -> Scene:
+    """A seeded table scene at the configured table centre."""
+    table = config.planning.table
+    return generate_scene(
+        seed,
+        kind=spec.kind,  # type: ignore[arg-type]
+        count=spec.count,
+        center_xy_base=table.center_m,
+        table_height_m=table.height_m,
+        min_root_tilt_rad=math.radians(spec.min_root_tilt_deg),
+        max_root_tilt_rad=math.radians(spec.max_root_tilt_deg),
+    )
+
+
+@dataclass
+class SimCell:
+    """A complete simulated cell (every part reachable for tests and the viewer)."""
+
+    config: CellConfig
+    model: Fr5Model
+    planner: Planner
+    clock: SimClock
+    world: SimWorld
+    robot: SimRobot
+    gripper: SimGripper
+    camera: SimD405
+    segmenter: Segmenter | None
+    events: EventBus
+    jobs: JobQueue
+    controller: CellController
+    holders: dict[str, NDArray[np.float64]]
+
+    async def start(self) -> None:
+        await self.robot.start()
+        await self.controller.start()
+
+    async def close(self) -> None:
+        await self.controller.close()
+        await self.robot.close()
+        await self.gripper.close()
+        await self.camera.close()
+
+
+def _truth_hook(world: SimWorld) -> Any:
+    def hook(frame: RgbdFrame, result: PerceptionResult) -> dict[str, Any]:
+        truth = frame.truth
+        if truth is None or result.body_mask is None:
+            return {}
+        ids, counts = np.unique(truth.instance_mask[result.body_mask], return_counts=True)
+        keep = ids > 0
+        if not np.any(keep):
+            return {}
+        instance_id = int(ids[keep][np.argmax(counts[keep])])
+        prod = truth.produce[instance_id - 1]
+        out: dict[str, Any] = {"instance_id": instance_id, "kind": prod.kind}
+        if result.normal_base is not None:
+            out["normal_err_deg"] = math.degrees(angle_between(result.normal_base, prod.root_normal_base))
+            out["centroid_err_m"] = float(np.linalg.norm(result.centroid_base - prod.root_centroid_base))
+        return out
+
+    return hook
+
+
+def _score_hook(world: SimWorld) -> Any:
+    seen = {"n": 0}
+
+    def hook() -> dict[str, Any] | None:
+        if len(world.scores) <= seen["n"]:
+            return {"success": False, "reason": "nothing released into a holder"}
+        score = world.scores[-1]
+        seen["n"] = len(world.scores)
+        return {
+            "success": score.success,
+            "reason": score.reason,
+            "holder": score.holder,
+            "root_down_error_deg": score.root_down_error_deg,
+            "offset_m": None if math.isnan(score.offset_m) else score.offset_m,
+            "kind": score.kind,
+        }
+
+    return hook
+
+
+def build_sim_cell(
+    config: CellConfig,
+    *,
+    scene: Scene | None = None,
+    scene_spec: SceneSpec | None = None,
+    seed: int = 0,
+    jobs: JobQueue | None = None,
+    events: EventBus | None = None,
+    complete_when_idle: bool = False,
+    disturbance: Disturbance | None = None,
+) -> SimCell:
+    """Build the simulated cell described by ``config`` (every driver kind must be ``sim``).
+
+    Raises:
+        ConfigError: a driver kind other than ``sim``, or an unreachable observation pose.
+    """
+    for section, kind in config.drivers().items():
+        if kind != "sim":
+            raise ConfigError(config.source, f"{section}.kind", f"'{kind}' drivers are not available yet")
+    assert isinstance(config.robot, RobotSimConfig)
+    model = load_fr5_model(config)
+    gripper_cfg = config.gripper
+    planner = Planner(model, config, stroke_m=gripper_cfg.stroke_m)
+    clock = SimClock(config.robot.time_scale)
+
+    holders = {hid: h.flange_pose.matrix() for hid, h in config.planning.holders.items()}
+    sites = {
+        hid: HolderSite(holder_gripper_point(holders[hid], model.T_co_g), h.radius_m)
+        for hid, h in config.planning.holders.items()
+    }
+    q0 = np.asarray(config.robot.initial_joints_rad or config.motion.home_joints_rad, dtype=np.float64)
+    robot_box: dict[str, SimRobot] = {}
+
+    def tcp_pose() -> NDArray[np.float64]:
+        return fk_flange(model, robot_box["robot"].state().q) @ model.T_co_g
+
+    world = SimWorld(
+        scene if scene is not None else make_scene(config, scene_spec or SceneSpec(), seed),
+        sites,
+        tcp_pose,
+        finger_width_m=config.planning.fingers.width_m,
+        pad_height_m=config.planning.fingers.pad_height_m,
+        disturbance=disturbance,
+        seed=seed,
+    )
+    robot = SimRobot(config.robot, clock, planner.joint_limits, q0)
+    robot_box["robot"] = robot
+    gripper = SimGripper(gripper_cfg, clock, world.contact_width, on_change=world.on_gripper)
+
+    def camera_pose() -> NDArray[np.float64]:
+        return fk_flange(model, robot.state().q) @ model.T_co_ca
+
+    camera = SimD405(
+        config.camera,
+        scene=world.camera_scene,
+        pose=camera_pose,
+        clock=clock.now,
+        render_window=lambda: clock.frozen(count_wall=False),
+    )
+    seg_cfg = config.perception.segmenter
+    segmenter = None if seg_cfg.backend == "truth" else make_segmenter(seg_cfg, base_dir=config.base_dir)
+    ctx = PickContext(
+        config=config,
+        model=model,
+        planner=planner,
+        robot=robot,
+        gripper=gripper,
+        camera=camera,
+        segmenter=segmenter,
+        clock=clock.now,
+        truth_hook=_truth_hook(world),
+        score_hook=_score_hook(world),
+        compute=lambda: clock.frozen(count_wall=True),
+    )
+    bus = events or EventBus()
+    queue = jobs or InMemoryJobQueue()
+    controller = CellController(ctx, queue, lambda: holders, bus, complete_when_idle=complete_when_idle)
+    return SimCell(
+        config=config,
+        model=model,
+        planner=planner,
+        clock=clock,
+        world=world,
+        robot=robot,
+        gripper=gripper,
+        camera=camera,
+        segmenter=segmenter,
+        events=bus,
+        jobs=queue,
+        controller=controller,
+        holders=holders,
+    )
