@@ -37,11 +37,18 @@ __all__ = [
     "RobotSimConfig",
     "RobotFr5Config",
     "GripperSimConfig",
+    "GripperFr5ToolConfig",
+    "GripperModbusConfig",
     "CameraSimConfig",
+    "CameraD405Config",
+    "CameraReplayConfig",
     "KinematicsConfig",
     "MotionConfig",
     "PerceptionConfig",
     "ServerConfig",
+    "AuthConfig",
+    "DatabaseConfig",
+    "ManualMotionConfig",
     "CellConfig",
     "default_config_path",
     "load_config",
@@ -97,6 +104,36 @@ class RobotFr5Config(_Strict):
     rpc_port: Annotated[int, Field(ge=1, le=65535)] = 20003
     rpc_timeout_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0
     state_stream: Literal["cnde", "legacy"] = "cnde"
+    """``cnde`` (port 20005, firmware with SDK V3.9.4+) or ``legacy`` (port 20004, SDK <= v2.2.3)."""
+    cnde_port: Annotated[int, Field(ge=1, le=65535)] = 20005
+    legacy_port: Annotated[int, Field(ge=1, le=65535)] = 20004
+    text_port: Annotated[int, Field(ge=1, le=65535)] = 8080
+    """The 8080 text channel (PAUSE / RESUME / Stop)."""
+    state_period_ms: Annotated[int, Field(ge=8, le=1000)] = 8
+    """CNDE output period requested in the subscription, ms."""
+    connect_timeout_s: Annotated[float, Field(gt=0.0, le=30.0)] = 2.0
+    reconnect_attempts: Annotated[int, Field(ge=0, le=20)] = 3
+    """Reconnects tried per failed call (and per state-stream loss) before giving up; never unbounded."""
+    reconnect_backoff_s: Annotated[float, Field(ge=0.0, le=10.0)] = 0.2
+    """First back-off between reconnects; doubles after each failed try (capped at 2 s)."""
+    movel_format: Literal["v33", "v12"] = "v33"
+    """``v33``: the 33-element MoveL array (robot firmware >= 3.8.5); ``v12``: the old 12-argument form."""
+    motion_mode: Literal["polled", "blocking"] = "polled"
+    """``polled``: non-blocking moves, completion read from motion_done in the state stream;
+    ``blocking``: blend -1 moves that hold the command call until in position (stops go over a
+    second connection)."""
+    vel_pct: Annotated[float, Field(gt=0.0, le=100.0)] = 100.0
+    """Velocity percentage sent with every move (the controller's own profile)."""
+    tool: Annotated[int, Field(ge=0, le=14)] = 0
+    """Tool frame number used for moves; 0 = the flange (``co``), as the planner assumes."""
+    user: Annotated[int, Field(ge=0, le=14)] = 0
+    workspace_min_m: Vec3 = (-0.95, -0.95, -0.05)
+    """Lower corner of the box in ``base`` every commanded flange position must lie in, m."""
+    workspace_max_m: Vec3 = (0.95, 0.95, 1.1)
+    joint_margin_rad: Annotated[float, Field(ge=0.0, le=0.2)] = 0.0
+    """Joint targets must stay this far inside the model's joint range, rad."""
+    arrive_tolerance_rad: Annotated[float, Field(gt=0.0, le=0.1)] = 0.002
+    """A move counts as completed when every joint is this close to its target, rad."""
 
 
 RobotConfig = Annotated[RobotSimConfig | RobotFr5Config, Field(discriminator="kind")]
@@ -111,7 +148,44 @@ class GripperSimConfig(_Strict):
     """Time for one full open or close (the real one via the controller takes ~1.8 s)."""
 
 
-GripperConfig = Annotated[GripperSimConfig, Field(discriminator="kind")]
+class GripperFr5ToolConfig(_Strict):
+    """Jodell gripper on the FR5 tool port, driven through the controller's gripper calls."""
+
+    kind: Literal["fr5_tool"]
+    index: Annotated[int, Field(ge=1, le=8)] = 1
+    """Gripper number configured in the controller's web UI."""
+    stroke_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.050
+    company: Annotated[int, Field(ge=0, le=10)] | None = None
+    """``SetGripperConfig`` company code sent at start (``None``: keep the web-UI setting)."""
+    device: Annotated[int, Field(ge=0, le=10)] = 0
+    max_time_ms: Annotated[int, Field(ge=100, le=30000)] = 5000
+    holding_margin_pct: Annotated[float, Field(gt=0.0, le=50.0)] = 3.0
+    """Closing that stops this many % short of the target counts as holding an object."""
+    poll_period_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.02
+
+
+class GripperModbusConfig(_Strict):
+    """Jodell RG gripper directly over Modbus RTU (RS-485 adapter on the host)."""
+
+    kind: Literal["jodell_modbus"]
+    port: str = "/dev/ttyUSB0"
+    """Serial device, or ``tcp://host:port`` for Modbus RTU framing over TCP (gateways, tests)."""
+    baudrate: Annotated[int, Field(ge=1200, le=1000000)] = 115200
+    slave_id: Annotated[int, Field(ge=1, le=247)] = 9
+    stroke_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.050
+    position_closed_high: bool = True
+    """Raw position 255 = closed (``True``) or 255 = open (``False``); sources disagree."""
+    force_high_byte: bool = True
+    """Register 0x03EA holds force in the high byte and speed in the low one (``False``: swapped)."""
+    status_function: Literal["holding", "input"] = "holding"
+    """Read status with FC 0x03 (holding registers) or FC 0x04 (input registers)."""
+    timeout_s: Annotated[float, Field(gt=0.0, le=10.0)] = 0.5
+    poll_period_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.02
+
+
+GripperConfig = Annotated[
+    GripperSimConfig | GripperFr5ToolConfig | GripperModbusConfig, Field(discriminator="kind")
+]
 
 
 class DepthNoiseConfig(_Strict):
@@ -162,7 +236,32 @@ class CameraSimConfig(_Strict):
     seed: int = 0
 
 
-CameraConfig = Annotated[CameraSimConfig, Field(discriminator="kind")]
+class CameraD405Config(_Strict):
+    """A real RealSense D405 through pyrealsense2 (extra ``realsense``)."""
+
+    kind: Literal["d405"]
+    serial: str | None = None
+    """Device serial number; ``None`` takes the first D405 found."""
+    width: Annotated[int, Field(ge=64, le=1920)] = 848
+    height: Annotated[int, Field(ge=48, le=1080)] = 480
+    fps: Annotated[int, Field(ge=1, le=90)] = 30
+    filters: tuple[Literal["spatial", "temporal", "hole_filling"], ...] = ()
+    """Post-processing filters applied to depth, in order."""
+    warmup_frames: Annotated[int, Field(ge=0, le=300)] = 15
+    """Frames dropped after start (auto-exposure settles)."""
+
+
+class CameraReplayConfig(_Strict):
+    """A folder of recorded RGB-D frames played back (``rog-cell record`` writes one)."""
+
+    kind: Literal["replay"]
+    folder: str
+    """Recording folder (``intrinsics.json``, ``index.json``, ``frame_*.npz``), relative to the config."""
+    loop: bool = True
+    """Start again at the first frame after the last one (``False``: a fault at the end)."""
+
+
+CameraConfig = Annotated[CameraSimConfig | CameraD405Config | CameraReplayConfig, Field(discriminator="kind")]
 
 
 # --------------------------------------------------------------------------------------------
@@ -188,11 +287,11 @@ class MotionConfig(_Strict):
     """Global speed override: scales velocity, acceleration and jerk limits."""
     control_rate_hz: Annotated[float, Field(gt=0.0, le=2000.0)] = 125.0
     max_velocity_rad_s: Joint6 = (3.15, 3.15, 3.15, 3.2, 3.2, 3.2)
-    max_acceleration_rad_s2: Joint6 = (8.0, 8.0, 8.0, 12.0, 12.0, 12.0)
-    max_jerk_rad_s3: Joint6 = (60.0, 60.0, 60.0, 90.0, 90.0, 90.0)
-    max_linear_velocity_m_s: Annotated[float, Field(gt=0.0, le=2.0)] = 0.5
-    max_linear_acceleration_m_s2: Annotated[float, Field(gt=0.0, le=20.0)] = 2.25
-    max_linear_jerk_m_s3: Annotated[float, Field(gt=0.0, le=500.0)] = 20.0
+    max_acceleration_rad_s2: Joint6 = (15.0, 15.0, 15.0, 20.0, 20.0, 20.0)
+    max_jerk_rad_s3: Joint6 = (150.0, 150.0, 150.0, 200.0, 200.0, 200.0)
+    max_linear_velocity_m_s: Annotated[float, Field(gt=0.0, le=2.0)] = 1.0
+    max_linear_acceleration_m_s2: Annotated[float, Field(gt=0.0, le=20.0)] = 4.0
+    max_linear_jerk_m_s3: Annotated[float, Field(gt=0.0, le=500.0)] = 40.0
     max_angular_velocity_rad_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.57
     max_angular_acceleration_rad_s2: Annotated[float, Field(gt=0.0, le=50.0)] = 6.0
     max_angular_jerk_rad_s3: Annotated[float, Field(gt=0.0, le=1000.0)] = 60.0
@@ -288,8 +387,8 @@ class HolderConfig(_Strict):
 
 def _default_holders() -> dict[str, HolderConfig]:
     return {
-        "h1": HolderConfig(flange_pose=PoseConfig(position_m=(0.15, -0.42, 0.21), rpy_deg=(180.0, 0.0, 0.0))),
-        "h2": HolderConfig(flange_pose=PoseConfig(position_m=(0.05, -0.45, 0.21), rpy_deg=(180.0, 0.0, 0.0))),
+        "h1": HolderConfig(flange_pose=PoseConfig(position_m=(0.30, -0.37, 0.21), rpy_deg=(180.0, 0.0, 0.0))),
+        "h2": HolderConfig(flange_pose=PoseConfig(position_m=(0.40, -0.37, 0.21), rpy_deg=(180.0, 0.0, 0.0))),
     }
 
 
@@ -299,14 +398,14 @@ class PlanningConfig(_Strict):
     grasp_mode: Literal["top_down", "along_normal"] = "top_down"
     """``top_down``: the executed grasp (candidates top-down first, then side approaches);
     ``along_normal``: the gripper frame aligned with the target frame, F_g = F_t."""
-    observe_flange_pose: PoseConfig = PoseConfig(position_m=(0.42, -0.075, 0.42), rpy_deg=(180.0, 0.0, 0.0))
+    observe_flange_pose: PoseConfig = PoseConfig(position_m=(0.42, -0.075, 0.33), rpy_deg=(180.0, 0.0, 0.0))
     """wp0: the flange pose from which the camera observes the table."""
-    approach_distance_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.08
+    approach_distance_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.06
     """wp1 lies this far back from the grasp pose wp2 along the approach axis."""
-    place_approach_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.10
+    place_approach_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.08
     """wp4 lies this far above the placement pose wp5."""
-    retreat_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.08
-    transfer_height_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.30
+    retreat_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.06
+    transfer_height_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.16
     """Height of the TCP at the reorientation waypoint wp3."""
     table_clearance_m: Annotated[float, Field(ge=0.0, le=0.05)] = 0.004
     top_down_yaws_deg: tuple[Finite, ...] = (0.0, 180.0, 30.0, -30.0, 60.0, -60.0, 90.0)
@@ -333,6 +432,74 @@ class ServerConfig(_Strict):
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=0, le=65535)] = 8000
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
+    status_rate_hz: Annotated[float, Field(gt=0.0, le=50.0)] = 25.0
+    """Rate of the ``/ws/status`` stream (fixed, absolute deadlines), Hz; at most 50."""
+    status_queue_size: Annotated[int, Field(ge=1, le=1024)] = 8
+    """Per-client queue of the status stream; the oldest message is dropped when it is full."""
+    slow_client_timeout_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0
+    """A stream client whose queue stays full this long is disconnected."""
+    events_queue_size: Annotated[int, Field(ge=16, le=100_000)] = 1024
+    """Per-client queue of ``/ws/events``; a client that overflows it is disconnected (code
+    1013) and catches up by reconnecting with its last sequence number."""
+    events_replay_max: Annotated[int, Field(ge=1, le=1_000_000)] = 10_000
+    """Most events replayed to a reconnecting client from the database."""
+    max_body_bytes: Annotated[int, Field(ge=1024, le=16 * 1024 * 1024)] = 64 * 1024
+    """Largest accepted request body (413 beyond it)."""
+
+
+class AuthConfig(_Strict):
+    """Bearer tokens with roles: ``mes`` (jobs), ``operator`` (commands, motion, teaching),
+    ``viewer`` (read only, streams). Every role may read.
+
+    Tokens come from this section (or the environment, e.g.
+    ``ROG_CELL_AUTH__OPERATOR_TOKENS=[s3cret]``). When none are configured the service uses the
+    local token file, generating it on first start (loopback binds only: a non-loopback bind
+    without configured tokens is refused).
+    """
+
+    mes_tokens: tuple[str, ...] = ()
+    operator_tokens: tuple[str, ...] = ()
+    viewer_tokens: tuple[str, ...] = ()
+    token_file: str = "~/.config/rog-cell/tokens.json"
+    """Local tokens (JSON ``{"mes": ..., "operator": ..., "viewer": ...}``), outside the repository."""
+    generate_tokens: bool = True
+    """Create ``token_file`` with random tokens when no tokens are configured and it is missing."""
+
+    @field_validator("mes_tokens", "operator_tokens", "viewer_tokens")
+    @classmethod
+    def _long_enough(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        if any(len(t) < 16 for t in value):
+            raise ValueError("tokens must be at least 16 characters")
+        return value
+
+    def configured(self) -> bool:
+        """Whether any token comes from the config or the environment (not the local file)."""
+        return bool(self.mes_tokens or self.operator_tokens or self.viewer_tokens)
+
+
+class DatabaseConfig(_Strict):
+    """SQLite (WAL) persistence of jobs, picks, events, holders and calibration."""
+
+    path: str = "~/.local/state/rog-cell/cell.db"
+    """Database file (``~`` expanded; relative paths are taken from the working directory)."""
+
+
+class ManualMotionConfig(_Strict):
+    """Bounded jog and move for teaching (``/robot/jog``, ``/robot/move``)."""
+
+    max_speed_pct: Annotated[float, Field(gt=0.0, le=100.0)] = 25.0
+    """Ceiling on the speed of manual motion, % of the motion limits (v·k, a·k², j·k³)."""
+    default_speed_pct: Annotated[float, Field(gt=0.0, le=100.0)] = 10.0
+    max_jog_step_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.05
+    """Largest translation of one Cartesian jog step, m."""
+    max_jog_step_rad: Annotated[float, Field(gt=0.0, le=0.5)] = 0.2
+    """Largest rotation of one jog step (a joint or the tool), rad."""
+    workspace_min_m: Vec3 = (-0.7, -0.7, 0.03)
+    """Lower corner of the box (in ``base``) the TCP must stay in during manual motion, m."""
+    workspace_max_m: Vec3 = (0.7, 0.7, 0.8)
+    """Upper corner of the box the TCP must stay in, m."""
+    timeout_s: Annotated[float, Field(gt=0.0, le=300.0)] = 60.0
+    """Device-time limit of one manual motion, s."""
 
 
 class CellConfig(_Strict):
@@ -347,6 +514,9 @@ class CellConfig(_Strict):
     perception: PerceptionConfig = PerceptionConfig()
     planning: PlanningConfig = PlanningConfig()
     server: ServerConfig = ServerConfig()
+    auth: AuthConfig = AuthConfig()
+    database: DatabaseConfig = DatabaseConfig()
+    manual_motion: ManualMotionConfig = ManualMotionConfig()
     source: str = Field(default="<defaults>", exclude=True)
     """Where this config came from (file path); set by :func:`load_config`."""
     base_dir: str = Field(default="", exclude=True)

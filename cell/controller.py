@@ -287,6 +287,8 @@ class CellController:
                         self._requeue_current()
                     self._set_state(state_complete(state), self.reason)
                 elif state in (State.UNHOLDING, State.UNSUSPENDING, State.COMPLETING):
+                    if state is State.UNSUSPENDING:
+                        self.ctx.excluded_px.clear()  # Unsuspend retries every produce
                     self._set_state(state_complete(state))
                 elif state is State.CLEARING:
                     await self._do_clear()
@@ -465,6 +467,7 @@ class CellController:
     def _finish_job(self, job: Job, status: JobStatus, reason: str | None) -> None:
         job = self.jobs.update(replace(job, status=status, finished_at=time.time(), reason=reason))
         self.current_job_id = None
+        self.ctx.excluded_px.clear()
         self._failed_in_a_row = 0
         self._publish_job(job)
 

@@ -10,6 +10,7 @@ stop raises :class:`PickInterrupted`.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import time
 from collections.abc import Callable
@@ -118,8 +119,30 @@ class PickRunner:
         if record.phases and record.phases[-1].end_s is None:
             record.phases[-1].end_s = self.ctx.clock()
 
-    async def _move(self, motion: Trajectory) -> None:
-        outcome = await self.ctx.robot.execute(motion, timeout_s=motion.duration + _MOTION_TIMEOUT_MARGIN_S)
+    async def _move(
+        self,
+        motion: Trajectory,
+        record: PickRecord | None = None,
+        marks: tuple[tuple[str, float], ...] = (),
+    ) -> None:
+        """Execute one motion; phases in ``marks`` begin at their times into it."""
+        timeout = motion.duration + _MOTION_TIMEOUT_MARGIN_S
+        if not marks or record is None:
+            outcome = await self.ctx.robot.execute(motion, timeout_s=timeout)
+        else:
+            run = asyncio.ensure_future(self.ctx.robot.execute(motion, timeout_s=timeout))
+            t0 = self.ctx.clock()
+            try:
+                for phase, at_s in marks:
+                    while not run.done() and self.ctx.clock() - t0 < at_s:
+                        await asyncio.sleep(0.002)
+                    if run.done():
+                        break
+                    self._begin(record, PickPhase(phase))
+                outcome = await run
+            finally:
+                if not run.done():
+                    run.cancel()
         if not outcome.completed:
             raise PickInterrupted("motion stopped")
 
@@ -217,35 +240,28 @@ class PickRunner:
         profile = plan.profile
 
         await ctx.gripper.open()
-        self._begin(record, PickPhase.APPROACH, plan=plan)
-        await self._move(plan.segment("approach").motion)
-        self._begin(record, PickPhase.DESCEND)
-        await self._move(plan.segment("descend").motion)
-        self._begin(record, PickPhase.GRASP)
-        grasp = await ctx.gripper.grasp(force_pct=profile.grasp_force_pct, speed_pct=profile.grasp_speed_pct)
-        self._begin(record, PickPhase.LIFT)
-        await self._move(plan.segment("lift").motion)
-        if not grasp.holding:
-            self._begin(record, PickPhase.HOME)
-            await ctx.gripper.open()
-            await self.move_to_joints(planner.q_observe)
-            self._end(record)
-            record.outcome = PickOutcome.GRASP_MISSED
-            record.reason = f"gripper closed to {grasp.width_m * 1000:.1f} mm without an object"
-            record.cycle_s = ctx.clock() - t_start
-            return record
-        self._begin(record, PickPhase.REORIENT)
-        await self._move(plan.segment("reorient").motion)
-        self._begin(record, PickPhase.TRANSFER)
-        await self._move(plan.segment("transfer").motion)
-        self._begin(record, PickPhase.PLACE)
-        await self._move(plan.segment("place").motion)
-        self._begin(record, PickPhase.RELEASE)
-        await ctx.gripper.open()
-        self._begin(record, PickPhase.RETREAT)
-        await self._move(plan.segment("retreat").motion)
-        self._begin(record, PickPhase.HOME)
-        await self._move(plan.segment("home").motion)
+        first = True
+        for seg in plan.segments:
+            self._begin(record, PickPhase(seg.phase), **({"plan": plan} if first else {}))
+            first = False
+            await self._move(seg.motion, record, seg.marks)
+            if seg.phase == "descend":
+                self._begin(record, PickPhase.GRASP)
+                grasp = await ctx.gripper.grasp(
+                    force_pct=profile.grasp_force_pct, speed_pct=profile.grasp_speed_pct
+                )
+            elif seg.phase == "lift" and not grasp.holding:
+                self._begin(record, PickPhase.HOME)
+                await ctx.gripper.open()
+                await self.move_to_joints(planner.q_observe)
+                self._end(record)
+                record.outcome = PickOutcome.GRASP_MISSED
+                record.reason = f"gripper closed to {grasp.width_m * 1000:.1f} mm without an object"
+                record.cycle_s = ctx.clock() - t_start
+                return record
+            elif seg.phase == "place":
+                self._begin(record, PickPhase.RELEASE)
+                await ctx.gripper.open()
         self._end(record)
         record.cycle_s = ctx.clock() - t_start
         ctx.excluded_px.clear()  # the table changed

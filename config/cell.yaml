@@ -51,11 +51,11 @@ motion:
   speed_override_pct: 100
   control_rate_hz: 125
   max_velocity_rad_s: [3.15, 3.15, 3.15, 3.2, 3.2, 3.2]
-  max_acceleration_rad_s2: [8.0, 8.0, 8.0, 12.0, 12.0, 12.0]
-  max_jerk_rad_s3: [60.0, 60.0, 60.0, 90.0, 90.0, 90.0]
-  max_linear_velocity_m_s: 0.5
-  max_linear_acceleration_m_s2: 2.25
-  max_linear_jerk_m_s3: 20.0
+  max_acceleration_rad_s2: [15.0, 15.0, 15.0, 20.0, 20.0, 20.0]   # assumed: the vendor publishes no acceleration limits
+  max_jerk_rad_s3: [150.0, 150.0, 150.0, 200.0, 200.0, 200.0]
+  max_linear_velocity_m_s: 1.0          # the vendor MoveIt (Pilz) Cartesian limit
+  max_linear_acceleration_m_s2: 4.0
+  max_linear_jerk_m_s3: 40.0
   max_angular_velocity_rad_s: 1.57
   max_angular_acceleration_rad_s2: 6.0
   max_angular_jerk_rad_s3: 60.0

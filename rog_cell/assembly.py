@@ -40,26 +40,46 @@ __all__ = ["SimCell", "SceneSpec", "build_sim_cell", "make_scene"]
 
 @dataclass(frozen=True)
 class SceneSpec:
-    """What the simulated table holds: produce kind, how many, and root tilt bounds (degrees)."""
+    """What the simulated table holds.
+
+    Attributes:
+        kind: tomato, onion or mixed.
+        count: produce on the table (1 single, 2–8 cluttered).
+        min_root_tilt_deg, max_root_tilt_deg: root axis tilt from vertical. A root within ~25° of
+            straight up cannot end root-down from one grasp with a 50 mm parallel gripper on a
+            flat table (a top-down grasp would have to place from below; a side grasp would put the
+            gripper body into the table), so scenes meant to be pickable start at 30°.
+        max_width_m: largest produce width; wider produce cannot enter a 50 mm stroke. ``None``
+            keeps the generator's full size range (some produce are then too wide by design).
+    """
 
     kind: str = "mixed"
     count: int = 1
     min_root_tilt_deg: float = 30.0
     max_root_tilt_deg: float = 70.0
+    max_width_m: float | None = 0.047
 
 
 def make_scene(config: CellConfig, spec: SceneSpec, seed: int) -> Scene:
-    """A seeded table scene at the configured table centre."""
+    """A seeded table scene at the configured table centre.
+
+    With ``spec.max_width_m``, seeds ``seed, seed + 1_000_003, ...`` are tried until every
+    produce fits (deterministic for a given ``seed``).
+    """
     table = config.planning.table
-    return generate_scene(
-        seed,
-        kind=spec.kind,  # type: ignore[arg-type]
-        count=spec.count,
-        center_xy_base=table.center_m,
-        table_height_m=table.height_m,
-        min_root_tilt_rad=math.radians(spec.min_root_tilt_deg),
-        max_root_tilt_rad=math.radians(spec.max_root_tilt_deg),
-    )
+    for attempt in range(100):
+        scene = generate_scene(
+            seed + attempt * 1_000_003,
+            kind=spec.kind,  # type: ignore[arg-type]
+            count=spec.count,
+            center_xy_base=table.center_m,
+            table_height_m=table.height_m,
+            min_root_tilt_rad=math.radians(spec.min_root_tilt_deg),
+            max_root_tilt_rad=math.radians(spec.max_root_tilt_deg),
+        )
+        if spec.max_width_m is None or all(p.width_m <= spec.max_width_m for p in scene.produce):
+            return scene
+    raise ValueError(f"no scene with every produce <= {spec.max_width_m} m wide in 100 tries")
 
 
 @dataclass

@@ -494,9 +494,11 @@ class TestStraightLineFollowsTheLine:
         w = pin.log3(T0[:3, :3].T @ T1[:3, :3])
         theta = np.linalg.norm(w)
         assert traj.angle_rad == pytest.approx(theta)
+        # IK is solved on every 4th sample and the joints interpolated in between (each sample is
+        # then checked by FK), so the rotation is exact on the knots and within 1e-5 rad elsewhere.
         for T, a, s_k in zip(T_fk, traj.path_angle, traj.path_s, strict=True):
             R_expected = T0[:3, :3] @ pin.exp3(w * a / theta)
-            assert rotation_angle(R_expected, T[:3, :3]) < 1e-6
+            assert rotation_angle(R_expected, T[:3, :3]) < 1e-5
             p_expected = T0[:3, 3] + (T1[:3, 3] - T0[:3, 3]) * s_k / traj.length_m
             assert np.linalg.norm(T[:3, 3] - p_expected) < 1e-6
         dist, _ = line_distance(T_fk[:, :3, 3], T0[:3, 3], T1[:3, 3])

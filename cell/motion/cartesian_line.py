@@ -27,16 +27,17 @@ Frames: every pose is ``T_base_*`` (4, 4), metres; joints rad, j1..j6.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal, Protocol
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from ..pose import PoseError, invert_transform, rotation_angle, validate_transform
-from .errors import MotionError, MotionInputError, PositionLimitError
+from ..pose import PoseError, invert_transform, validate_transform
+from .errors import MotionError, MotionInputError, PositionLimitError, TrajectoryGenerationError
 from .joint_motion import plan_joint_motion
 from .joint_trajectory import JointTrajectory, SampledTrajectory, sample_times
 from .limits import NUM_JOINTS, CartesianLimits, JointLimits, as_joint_vector
@@ -100,6 +101,9 @@ class LineOptions:
             shoulder singularity, m (used when the IK result reports ``shoulder_offset_m``).
         max_replans: how many times the Cartesian limits may be scaled down for joint v/a limits.
         scale_margin: safety factor applied on each rescale (the new peak is this fraction of the limit).
+        ik_stride: solve IK on every ``ik_stride``-th sample (and the last) and interpolate the joints
+            in between with a cubic Hermite spline; every sample is then still checked by FK against
+            the line, and the segment is re-tracked with IK on every sample if that check fails.
     """
 
     rate_hz: float = 125.0
@@ -110,6 +114,7 @@ class LineOptions:
     shoulder_singular_m: float = 0.01
     max_replans: int = 4
     scale_margin: float = 0.95
+    ik_stride: int = 6
 
     def __post_init__(self) -> None:
         positive = {
@@ -127,6 +132,8 @@ class LineOptions:
             )
         if not 0.0 <= self.singular_sin < 1.0:
             raise MotionInputError(f"line options singular_sin: must be in [0, 1), got {self.singular_sin}")
+        if self.ik_stride < 1:
+            raise MotionInputError(f"line options ik_stride: must be >= 1, got {self.ik_stride}")
         if self.max_replans < 0:
             raise MotionInputError(f"line options max_replans: must be >= 0, got {self.max_replans}")
         if not 0.0 < self.scale_margin <= 1.0:
@@ -161,6 +168,7 @@ class _LineGeometry:
     T_base_tcp_start: NDArray[np.float64]
     T_base_tcp_goal: NDArray[np.float64]
     T_tcp_co: NDArray[np.float64]
+    T_tcp_co_inv: NDArray[np.float64]
     length_m: float
     axis_angle: NDArray[np.float64]  # w = log3(R0^T R1), rad
     angle_rad: float
@@ -281,12 +289,75 @@ def _limit_failure(limit: tuple[int, float], time_s: float, why: str) -> LineChe
 
 
 def _profile(geometry: _LineGeometry, limits: CartesianLimits) -> RuckigSegment:
+    """The time-optimal 2-DoF ``(s, a)`` profile.
+
+    ruckig 0.19.4's step-1 solver rejects inputs that sit exactly on a profile boundary (e.g. a
+    0.08 m line at 1 m/s, 4 m/s², 40 m/s³ just reaches the acceleration limit): such a profile is
+    retried once with the jerk limits 1 % lower, which moves it off the boundary. (Time-scaling all
+    limits would not help: it keeps the boundary.)
+    """
+    try:
+        return _calculate_profile(geometry, limits)
+    except TrajectoryGenerationError:
+        nudged = dataclasses.replace(
+            limits, linear_jerk=0.99 * limits.linear_jerk, angular_jerk=0.99 * limits.angular_jerk
+        )
+        return _calculate_profile(geometry, nudged)
+
+
+def _calculate_profile(geometry: _LineGeometry, limits: CartesianLimits) -> RuckigSegment:
     return calculate(
         BoundaryState(np.zeros(2)),
         BoundaryState(np.array([geometry.length_m, geometry.angle_rad])),
         max_velocity=[limits.linear_velocity, limits.angular_velocity],
         max_acceleration=[limits.linear_acceleration, limits.angular_acceleration],
         max_jerk=[limits.linear_jerk, limits.angular_jerk],
+    )
+
+
+def _tool_poses(
+    geometry: _LineGeometry, s: NDArray[np.float64], a: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``T_base_tcp`` (N, 4, 4) along the line at path lengths ``s`` (m) and angles ``a`` (rad)."""
+    n = s.shape[0]
+    T = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    p0 = geometry.T_base_tcp_start[:3, 3]
+    p1 = geometry.T_base_tcp_goal[:3, 3]
+    T[:, :3, 3] = p0 if geometry.length_m == 0.0 else p0 + np.outer(s / geometry.length_m, p1 - p0)
+    R0 = geometry.T_base_tcp_start[:3, :3]
+    if geometry.angle_rad == 0.0:
+        T[:, :3, :3] = R0
+        return T
+    k = geometry.axis_angle / geometry.angle_rad
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    th = a
+    R_rel = np.eye(3) + np.sin(th)[:, None, None] * K + (1.0 - np.cos(th))[:, None, None] * (K @ K)
+    T[:, :3, :3] = R0 @ R_rel
+    return T
+
+
+def _hermite(
+    x_knots: NDArray[np.float64], q_knots: NDArray[np.float64], x: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Cubic Hermite interpolation of joint knots ``q(x)`` at the path parameters ``x``.
+
+    ``x`` is the path parameter (fraction of the line), not time: the samples' exact ruckig path
+    positions are kept, and only the joint configuration between two IK knots is interpolated.
+    Tangents are central differences of the knots (one-sided at the ends).
+    """
+    m = np.empty_like(q_knots)
+    m[1:-1] = (q_knots[2:] - q_knots[:-2]) / (x_knots[2:] - x_knots[:-2])[:, None]
+    m[0] = (q_knots[1] - q_knots[0]) / (x_knots[1] - x_knots[0])
+    m[-1] = (q_knots[-1] - q_knots[-2]) / (x_knots[-1] - x_knots[-2])
+    seg = np.clip(np.searchsorted(x_knots, x, side="right") - 1, 0, x_knots.size - 2)
+    h = (x_knots[seg + 1] - x_knots[seg])[:, None]
+    u = (x[:, None] - x_knots[seg][:, None]) / h
+    u2, u3 = u * u, u * u * u
+    return (
+        (2 * u3 - 3 * u2 + 1) * q_knots[seg]
+        + (u3 - 2 * u2 + u) * h * m[seg]
+        + (-2 * u3 + 3 * u2) * q_knots[seg + 1]
+        + (u3 - u2) * h * m[seg + 1]
     )
 
 
@@ -297,46 +368,50 @@ def _track(
     kinematics: LineKinematics,
     joint_limits: JointLimits,
     options: LineOptions,
+    *,
+    stride: int | None = None,
 ) -> _Tracked | LineCheck:
-    """IK along the sampled profile with branch continuity and the per-sample checks."""
+    """IK along the sampled profile with branch continuity and the per-sample checks.
+
+    IK runs on every ``stride``-th sample (the knots, the last sample included) with the
+    per-knot checks; the joints in between are interpolated (:func:`_hermite`). Every sample is
+    then checked for the joint range, singularity proximity and, by FK, its distance from the line.
+    With ``stride > 1`` a failed FK check re-tracks the segment with IK on every sample.
+    """
+    step = options.ik_stride if stride is None else stride
+    if geometry.length_m > 0.0 and geometry.angle_rad > 0.0:
+        step = 1  # translation and rotation follow different profiles: no single path parameter
     t = sample_times(profile.duration, options.rate_hz)
     sa, _, _ = profile.sample(t)
-    q = np.empty((t.size, NUM_JOINTS))
-    p_base = np.empty((t.size, 3))
-    p0 = geometry.T_base_tcp_start[:3, 3]
-    direction = geometry.T_base_tcp_goal[:3, 3] - p0
-    direction = direction / geometry.length_m if geometry.length_m > 0.0 else direction
+    n = t.size
+    poses = _tool_poses(geometry, sa[:, 0], sa[:, 1])
+    knots = np.arange(0, n, step, dtype=np.int64)
+    if knots[-1] != n - 1:
+        knots = np.append(knots, n - 1)
+    q_knots = np.empty((knots.size, NUM_JOINTS))
     q_prev = q_start
-    deviation = 0.0
-    orientation_error = 0.0
-    for k in range(t.size):
-        T_base_tcp = geometry.tool_pose(float(sa[k, 0]), float(sa[k, 1]))
-        p_base[k] = T_base_tcp[:3, 3]
-        ik = kinematics.ik_nearest(T_base_tcp @ geometry.T_tcp_co, q_prev)
+    k_prev = 0
+    for i, k in enumerate(knots):
+        k = int(k)
         tk = float(t[k])
+        ik = kinematics.ik_nearest(poses[k] @ geometry.T_tcp_co, q_prev)
+        if step > 1 and (
+            not ik.ok or ik.q is None or np.max(np.abs(ik.q - q_prev)) > options.branch_jump_rad * step
+        ):
+            # Diagnose the failure precisely (which joint, when) with IK on every sample.
+            return _track(profile, geometry, q_start, kinematics, joint_limits, options, stride=1)
         if not ik.ok or ik.q is None:
-            limit = _heading_past_limit(q, k, joint_limits)
+            limit = _heading_past_limit(q_knots, i, joint_limits)
             if limit is not None:
                 return _limit_failure(limit, tk, "the continuing IK branch leaves the range")
             return _fail(
                 _ik_failure_reason(ik.reason), f"no IK solution at t={tk:.3f} s ({ik.reason})", time_s=tk
             )
         qk = np.asarray(ik.q, dtype=np.float64)
-        out = np.flatnonzero((qk < joint_limits.position_lower) | (qk > joint_limits.position_upper))
-        if out.size:
-            j = int(out[0])
-            return _fail(
-                "joint_limit", f"joint {j + 1} at {qk[j]:.4f} rad is outside its range", joint=j, time_s=tk
-            )
-        for j, what in ((4, "wrist"), (2, "elbow")):
-            if abs(math.sin(qk[j])) < options.singular_sin:
-                return _fail(
-                    "singular",
-                    f"{what} singularity: |sin q{j + 1}| = {abs(math.sin(qk[j])):.4f} "
-                    f"< {options.singular_sin}",
-                    joint=j,
-                    time_s=tk,
-                )
+        singular = _singular(qk[None, :], options)
+        if singular is not None:
+            j, value = singular[0], singular[2]
+            return _singular_failure(j, value, options, tk)
         shoulder = getattr(ik, "shoulder_offset_m", None)
         if shoulder is not None and shoulder < options.shoulder_singular_m:
             return _fail(
@@ -345,27 +420,78 @@ def _track(
                 joint=0,
                 time_s=tk,
             )
-        step = np.abs(qk - q_prev)
-        j = int(np.argmax(step))
-        if step[j] > options.branch_jump_rad:
-            limit = _heading_past_limit(q, k, joint_limits)
+        jump = np.abs(qk - q_prev)
+        j = int(np.argmax(jump))
+        if jump[j] > options.branch_jump_rad * max(1, k - k_prev):
+            # A wrist that spins next to a singularity is the singularity, not a branch choice.
+            near = _singular(
+                np.vstack([q_prev, qk]), replace(options, singular_sin=2.0 * options.singular_sin)
+            )
+            if near is not None:
+                return _singular_failure(near[0], near[2], options, tk)
+            if shoulder is not None and shoulder < _SHOULDER_SPIN_FACTOR * options.shoulder_singular_m:
+                return _fail(
+                    "singular",
+                    f"shoulder singularity: joints spin as the wrist centre passes "
+                    f"{shoulder * 1e3:.1f} mm from the j1 axis",
+                    joint=0,
+                    time_s=tk,
+                )
+            limit = _heading_past_limit(q_knots, i, joint_limits)
             if limit is not None:  # the branch we were on ends at a joint limit (paper Fig. 6)
                 return _limit_failure(
-                    limit, tk, f"IK had to change branch (joint {j + 1} jumps {step[j]:.3f} rad)"
+                    limit, tk, f"IK had to change branch (joint {j + 1} jumps {jump[j]:.3f} rad)"
                 )
             return _fail(
                 "branch_jump",
-                f"joint {j + 1} jumps {step[j]:.3f} rad between samples (IK branch change)",
+                f"joint {j + 1} jumps {jump[j]:.3f} rad between samples (IK branch change)",
                 joint=j,
                 time_s=tk,
             )
-        T_fk = kinematics.fk(qk) @ invert_transform(geometry.T_tcp_co)
-        offset = T_fk[:3, 3] - p0
-        deviation = max(deviation, float(np.linalg.norm(offset - direction * float(offset @ direction))))
-        orientation_error = max(orientation_error, rotation_angle(T_fk[:3, :3], T_base_tcp[:3, :3]))
-        q[k] = qk
+        q_knots[i] = qk
         q_prev = qk
+        k_prev = k
+    if knots.size == n:
+        q = q_knots
+    else:
+        if geometry.length_m > 0.0:
+            x = sa[:, 0] / geometry.length_m
+        else:
+            x = sa[:, 1] / geometry.angle_rad if geometry.angle_rad > 0.0 else np.linspace(0.0, 1.0, n)
+        x_knots = x[knots]
+        if np.any(np.diff(x_knots) <= 0.0):  # a rest inside the profile: no unique parameter
+            return _track(profile, geometry, q_start, kinematics, joint_limits, options, stride=1)
+        q = _hermite(x_knots, q_knots, x)
+        q[knots] = q_knots
+
+    below = q < joint_limits.position_lower
+    above = q > joint_limits.position_upper
+    if np.any(below | above):
+        k, j = np.argwhere(below | above)[0]
+        return _fail(
+            "joint_limit",
+            f"joint {j + 1} at {q[k, j]:.4f} rad is outside its range",
+            joint=int(j),
+            time_s=float(t[k]),
+        )
+    singular = _singular(q, options)
+    if singular is not None:
+        j, k, value = singular
+        return _singular_failure(j, value, options, float(t[k]))
+
+    T_fk = _fk_many(kinematics, q) @ geometry.T_tcp_co_inv
+    p0 = geometry.T_base_tcp_start[:3, 3]
+    direction = geometry.T_base_tcp_goal[:3, 3] - p0
+    direction = direction / geometry.length_m if geometry.length_m > 0.0 else direction
+    offset = T_fk[:, :3, 3] - p0
+    along = offset @ direction
+    deviation = float(np.max(np.linalg.norm(offset - along[:, None] * direction, axis=1)))
+    R_err = np.einsum("nji,njk->nik", T_fk[:, :3, :3], poses[:, :3, :3])
+    cos = np.clip((np.trace(R_err, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    orientation_error = float(np.max(np.arccos(cos)))
     if deviation > options.line_tolerance_m or orientation_error > options.orientation_tolerance_rad:
+        if step > 1:
+            return _track(profile, geometry, q_start, kinematics, joint_limits, options, stride=1)
         return _fail(
             "deviation",
             f"FK leaves the line by {deviation * 1e3:.3f} mm / {orientation_error:.2e} rad",
@@ -375,10 +501,38 @@ def _track(
         q=q,
         s=sa[:, 0],
         a=sa[:, 1],
-        p_base=p_base,
+        p_base=poses[:, :3, 3].copy(),
         deviation_m=deviation,
         orientation_error_rad=orientation_error,
     )
+
+
+def _singular(q: NDArray[np.float64], options: LineOptions) -> tuple[int, int, float] | None:
+    """``(joint, sample, |sin q|)`` of the first wrist (q5) or elbow (q3) sample too near singular."""
+    for j in (4, 2):
+        s_abs = np.abs(np.sin(q[:, j]))
+        k = int(np.argmin(s_abs))
+        if s_abs[k] < options.singular_sin:
+            return j, k, float(s_abs[k])
+    return None
+
+
+def _singular_failure(j: int, value: float, options: LineOptions, time_s: float) -> LineCheck:
+    what = "wrist" if j == 4 else "elbow"
+    return _fail(
+        "singular",
+        f"{what} singularity: |sin q{j + 1}| = {value:.4f} < {options.singular_sin}",
+        joint=j,
+        time_s=time_s,
+    )
+
+
+def _fk_many(kinematics: LineKinematics, q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """FK of every row of ``q``: the kinematics' batch FK when it has one."""
+    batch = getattr(kinematics, "fk_batch", None)
+    if callable(batch):
+        return np.asarray(batch(q), dtype=np.float64)
+    return np.stack([kinematics.fk(row) for row in q])
 
 
 def _derivatives(q: NDArray[np.float64], rate_hz: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -394,16 +548,27 @@ def _derivatives(q: NDArray[np.float64], rate_hz: float) -> tuple[NDArray[np.flo
     return qd, qdd
 
 
+_NEGLIGIBLE_ANGLE_RAD = 1e-9
+_SHOULDER_SPIN_FACTOR = 10.0
+"""A branch jump with the wrist centre within this many ``shoulder_singular_m`` of the j1 axis is
+reported as the shoulder singularity."""
+
+
 def _geometry(
     T_base_tcp_start: NDArray[np.float64], T_base_tcp_goal: NDArray[np.float64], T_co_tcp: NDArray[np.float64]
 ) -> _LineGeometry:
     R0 = T_base_tcp_start[:3, :3]
     R1 = T_base_tcp_goal[:3, :3]
     w = np.asarray(pin.log3(R0.T @ R1), dtype=np.float64)
+    if float(np.linalg.norm(w)) < _NEGLIGIBLE_ANGLE_RAD:
+        # Round-off rotations (1e-16 rad) would make ruckig synchronise a vanishing DoF, which
+        # its step-1 solver can reject; treat them as no rotation.
+        w = np.zeros(3)
     return _LineGeometry(
         T_base_tcp_start=T_base_tcp_start,
         T_base_tcp_goal=T_base_tcp_goal,
         T_tcp_co=invert_transform(T_co_tcp),
+        T_tcp_co_inv=np.asarray(T_co_tcp, dtype=np.float64),
         length_m=float(np.linalg.norm(T_base_tcp_goal[:3, 3] - T_base_tcp_start[:3, 3])),
         axis_angle=w,
         angle_rad=float(np.linalg.norm(w)),

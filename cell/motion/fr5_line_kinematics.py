@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..config import MotionConfig
-from ..kinematics import Fr5Model, IkResult, fk_flange, ik_nearest
+from ..kinematics import Fr5Model, IkResult, fk_flange, fk_flange_batch, ik_nearest
 from .limits import JointLimits
 
 __all__ = ["Fr5LineKinematics", "fr5_joint_limits"]
@@ -33,6 +33,10 @@ class Fr5LineKinematics:
     def fk(self, q: ArrayLike) -> NDArray[np.float64]:
         """``T_base_co`` (4, 4), m, of joints ``q`` (6,), rad."""
         return fk_flange(self.model, q)
+
+    def fk_batch(self, q: ArrayLike) -> NDArray[np.float64]:
+        """``T_base_co`` (N, 4, 4), m, of joint rows ``q`` (N, 6), rad."""
+        return fk_flange_batch(self.model, q)
 
     def ik_nearest(self, T_base_co: ArrayLike, q_ref: ArrayLike) -> IkResult:
         """The in-limit IK solution of the flange pose ``T_base_co`` nearest ``q_ref`` (rad)."""

@@ -48,11 +48,17 @@ _NEIGHBOUR_MARGIN_M = 0.003
 
 @dataclass(frozen=True)
 class GraspCandidate:
-    """One way to grasp: the TCP pose ``T_base_g`` at the grasp (wp2) and how it was made."""
+    """One way to grasp: the TCP pose ``T_base_g`` at the grasp (wp2) and how it was made.
+
+    ``group``: candidates that are the same grasp up to the gripper's symmetry (a turn by pi about
+    the approach axis swaps the fingers) share a group; the planner tries the one nearer the
+    current wrist orientation first.
+    """
 
     mode: GraspMode
     label: str
     T_base_g: NDArray[np.float64]
+    group: int = 0
 
 
 @dataclass(frozen=True)
@@ -124,7 +130,8 @@ def grasp_candidates(
         R = frame_from_z(down, x)
         p = body.center_base + profile.grasp_depth_m * R[:, 2]
         T = _clear_of_table(_pose(R, p), body, planning, stroke_m)
-        yield GraspCandidate("top_down", f"top-down yaw {yaw_deg:+.0f}°", T)
+        group = int(round(yaw_deg % 180.0))  # yaw and yaw + 180° are the same grasp
+        yield GraspCandidate("top_down", f"top-down yaw {yaw_deg:+.0f}°", T, group=group)
 
     # Side: approach perpendicular to n, steepest first.
     d0 = down - (down @ n) * n
@@ -132,14 +139,15 @@ def grasp_candidates(
         radial = np.array([body.center_base[0], body.center_base[1], 0.0])
         d0 = radial / np.linalg.norm(radial) if np.linalg.norm(radial) > 1e-6 else np.array([1.0, 0.0, 0.0])
     d0 = d0 / np.linalg.norm(d0)
-    for roll_deg in planning.side_rolls_deg:
+    for i, roll_deg in enumerate(planning.side_rolls_deg):
         z = _rotation_about(n, math.radians(roll_deg)) @ d0
         x = np.cross(z, n)
         for flip in (1.0, -1.0):
             R = frame_from_z(z, flip * x)
             p = body.center_base + profile.grasp_depth_m * R[:, 2]
             label = f"side roll {roll_deg:+.0f}°{' flipped' if flip < 0 else ''}"
-            yield GraspCandidate("side", label, _clear_of_table(_pose(R, p), body, planning, stroke_m))
+            T = _clear_of_table(_pose(R, p), body, planning, stroke_m)
+            yield GraspCandidate("side", label, T, group=1000 + i)
 
 
 def _finger_boxes(
@@ -189,7 +197,8 @@ def check_grasp(
     R, p = T[:3, :3], T[:3, 3]
     fingers = planning.fingers
     local = (target.body_points_base - p) @ R  # body points in g
-    width = float(local[:, 0].max() - local[:, 0].min()) if local.shape[0] else 0.0
+    # A robust extent: the 1st–99th percentile ignores a few flying pixels on the silhouette.
+    width = float(np.ptp(np.percentile(local[:, 0], [1.0, 99.0]))) if local.shape[0] else 0.0
     if width > stroke_m - _STROKE_MARGIN_M:
         return GraspCheck(False, width, "too_wide", f"{width * 1000:.1f} mm along the closing axis > stroke")
     lo, hi = profile.diameter_range_m

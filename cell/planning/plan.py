@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -35,7 +36,9 @@ from ..motion import (
     JointLimits,
     LinearMotion,
     LineOptions,
+    MotionError,
     plan_joint_motion,
+    plan_joint_path,
     plan_linear_motion,
 )
 from ..motion.fr5_line_kinematics import Fr5LineKinematics, fr5_joint_limits
@@ -81,8 +84,9 @@ class Segment:
 
     Attributes:
         phase: which pick phase runs it.
-        kind: ``joint`` (jerk-limited joint motion), ``line`` (straight TCP line) or
-            ``line_fallback`` (the straight line was infeasible; joint motion that may arc).
+        kind: ``joint`` (jerk-limited joint motion, possibly through waypoints without stopping),
+            ``line`` (straight TCP line) or ``line_fallback`` (the straight line was infeasible;
+            joint motion that may arc).
         motion: what the robot executes (``duration``, ``sample(rate)``).
         q_start: (6,) rad. q_end: (6,) rad.
         detail: why a line fell back, for the operator.
@@ -94,6 +98,8 @@ class Segment:
     q_start: NDArray[np.float64]
     q_end: NDArray[np.float64]
     detail: str = ""
+    marks: tuple[tuple[Phase, float], ...] = ()
+    """Phases that begin while this motion runs: ``(phase, seconds after its start)``."""
 
     @property
     def duration_s(self) -> float:
@@ -157,7 +163,13 @@ class Plan:
                 for name, wp in self.waypoints.items()
             },
             "segments": [
-                {"phase": s.phase, "kind": s.kind, "duration_s": s.duration_s, "detail": s.detail}
+                {
+                    "phase": s.phase,
+                    "kind": s.kind,
+                    "duration_s": s.duration_s,
+                    "detail": s.detail,
+                    "marks": [list(m) for m in s.marks],
+                }
                 for s in self.segments
             ],
             "rejections": [r.__dict__ for r in self.rejections],
@@ -173,6 +185,12 @@ class PlanFailure:
     detail: str
     rejections: tuple[Rejection, ...] = field(default_factory=tuple)
     plan_ms: float = 0.0
+
+
+_YAW_COST_S_PER_RAD = 0.05
+"""Extra cost (s per rad) of a placement yaw away from the taught orientation."""
+_SAME_BRANCH_RAD = 1.0
+"""Largest joint change between wp4 and wp5 (a short vertical move) that counts as one IK branch."""
 
 
 def _shifted(T: NDArray[np.float64], offset_base: ArrayLike) -> NDArray[np.float64]:
@@ -232,24 +250,84 @@ class Planner:
     def _joint(self, phase: Phase, q0: NDArray[np.float64], q1: NDArray[np.float64]) -> Segment:
         try:
             traj = plan_joint_motion(q0, q1, self.joint_limits)
-        except Exception as exc:  # MotionError: a limit or ruckig refusal
+        except MotionError as exc:  # a limit or a ruckig refusal
             raise _Reject("motion", "joint_motion", f"{phase}: {exc}") from None
         return Segment(phase, "joint", traj, q0, q1)
 
+    def _through(
+        self, phase: Phase, waypoints: tuple[NDArray[np.float64], ...], later: tuple[Phase, ...]
+    ) -> Segment:
+        """One joint motion passing through intermediate waypoints without stopping.
+
+        ``later[i]`` is the phase that begins when the motion passes ``waypoints[i + 1]``.
+        """
+        try:
+            traj = plan_joint_path(np.array(waypoints), self.joint_limits, blend="pass_through")
+        except MotionError as exc:
+            raise _Reject("motion", "joint_motion", f"{phase}: {exc}") from None
+        starts = traj.start_times
+        marks = tuple((name, float(starts[i + 1])) for i, name in enumerate(later))
+        return Segment(phase, "joint", traj, waypoints[0], waypoints[-1], marks=marks)
+
     def _line(self, phase: Phase, q0: NDArray[np.float64], T_goal_g: NDArray[np.float64]) -> Segment:
-        motion: LinearMotion = plan_linear_motion(
-            q0,
-            T_goal_g,
-            self.kinematics,
-            self.joint_limits,
-            self.cartesian_limits,
-            T_co_tcp=self.model.T_co_g,
-            options=self.line_options,
-        )
+        try:
+            motion: LinearMotion = plan_linear_motion(
+                q0,
+                T_goal_g,
+                self.kinematics,
+                self.joint_limits,
+                self.cartesian_limits,
+                T_co_tcp=self.model.T_co_g,
+                options=self.line_options,
+            )
+        except MotionError as exc:
+            raise _Reject("motion", "line_profile", f"{phase}: {exc}") from None
         if motion.kind == "none" or motion.q_goal is None:
             raise _Reject("motion", "unreachable", f"{phase}: {motion.detail}")
         kind: Literal["line", "line_fallback"] = "line" if motion.kind == "line" else "line_fallback"
         return Segment(phase, kind, motion, q0, motion.q_goal, "" if kind == "line" else motion.detail)
+
+    def _quick_cost(
+        self,
+        candidate: GraspCandidate,
+        q0: NDArray[np.float64],
+        p_g_star: NDArray[np.float64],
+        R_taught_g: NDArray[np.float64],
+        n_base: NDArray[np.float64],
+    ) -> float:
+        """Seconds the slowest joint needs from ``q0`` to the grasp and on to the holder (IK only)."""
+        T_g2 = candidate.T_base_g
+        ik1 = ik_nearest(self.model, T_g2 @ self.model.T_g_co, q0)
+        if not ik1.ok or ik1.q is None:
+            return math.inf
+        R5 = next(placement_rotations(R_taught_g, root_in_gripper(T_g2[:3, :3], n_base), (0.0,)))[1]
+        T_co5 = connector_pose(p_g_star, R5, self.model.T_co_g)
+        ik5 = ik_nearest(self.model, T_co5, ik1.q)
+        if not ik5.ok or ik5.q is None:
+            return math.inf
+        travel = np.abs(ik1.q - q0) + np.abs(ik5.q - ik1.q)
+        return float(np.max(travel / self.joint_limits.velocity))
+
+    def _cheapest_first(
+        self,
+        candidates: Iterable[GraspCandidate],
+        q0: NDArray[np.float64],
+        p_g_star: NDArray[np.float64],
+        R_taught_g: NDArray[np.float64],
+        n_base: NDArray[np.float64],
+    ) -> list[GraspCandidate]:
+        """Keep the candidate order, but within each symmetry group (the same grasp with the fingers
+        swapped) put the one with less joint travel to the grasp and on to the holder first: the
+        swap turns the wrist by pi at the grasp and decides the wrist turn at the holder."""
+        groups: dict[tuple[str, int], list[GraspCandidate]] = {}
+        for c in candidates:
+            groups.setdefault((c.mode, c.group), []).append(c)
+        out: list[GraspCandidate] = []
+        for members in groups.values():
+            if len(members) > 1:
+                members = sorted(members, key=lambda c: self._quick_cost(c, q0, p_g_star, R_taught_g, n_base))
+            out.extend(members)
+        return out
 
     # -- planning ----------------------------------------------------------------------------
 
@@ -292,7 +370,8 @@ class Planner:
         T_t = target_frame(target.c_base, target.n_base, profile.root_offset_m)
 
         rejections: list[Rejection] = []
-        for candidate in grasp_candidates(target, body, profile, self.planning, self.stroke_m):
+        candidates = grasp_candidates(target, body, profile, self.planning, self.stroke_m)
+        for candidate in self._cheapest_first(candidates, q0, p_g_star, R_taught_g, target.n_base):
             check = check_grasp(candidate, target, body, profile, self.planning, self.stroke_m)
             if not check.ok:
                 rejections.append(Rejection(candidate.label, "grasp", str(check.reason), check.detail))
@@ -359,31 +438,49 @@ class Planner:
         wp1 = self._ik("wp1", _shifted(T_g2, -planning.approach_distance_m * z_g), q_start)
         wp2 = self._ik("wp2", T_g2, wp1.q)
 
-        place: tuple[float, Waypoint, Waypoint, Waypoint] | None = None
+        # Every free yaw about vertical keeps the root down. Rank the yaws whose wp4 is reachable
+        # by the reorientation time (the slowest joint's travel wp1 → wp4 over its speed limit; a
+        # yaw far from the taught orientation costs a little extra), then take the first whose
+        # wp3 and wp5 are reachable too, preferring one whose descent wp4 → wp5 stays on one IK
+        # branch (so it can be a straight line).
+        v_max = self.joint_limits.velocity
+        ranked: list[tuple[float, float, NDArray[np.float64], Waypoint]] = []
         last_reject: _Reject | None = None
         for yaw, R_place in placement_rotations(R_taught_g, n_g, planning.place_yaws_deg):
             T_g5 = np.eye(4)
             T_g5[:3, :3] = R_place
             T_g5[:3, 3] = p_g_star
-            # Equation 3: the connector pose from the placement orientation (kept from wp3 on).
-            T_co5 = connector_pose(p_g_star, R_place, self.model.T_co_g)
-            assert np.allclose(T_co5 @ self.model.T_co_g, T_g5)
             T_g4 = _shifted(T_g5, [0.0, 0.0, planning.place_approach_height_m])
-            mid = 0.5 * (wp1.T_base_g[:3, 3] + T_g4[:3, 3])
+            try:
+                wp4 = self._ik("wp4", T_g4, wp1.q)
+            except _Reject as rej:
+                last_reject = rej
+                continue
+            cost = float(np.max(np.abs(wp4.q - wp1.q) / v_max)) + _YAW_COST_S_PER_RAD * math.radians(abs(yaw))
+            ranked.append((cost, yaw, T_g5, wp4))
+        ranked.sort(key=lambda item: item[0])
+        place: tuple[float, Waypoint, Waypoint, Waypoint] | None = None
+        for _, yaw, T_g5, wp4_guess in ranked:
+            # Equation 3: the connector pose from the placement orientation (kept from wp3 on).
+            T_co5 = connector_pose(p_g_star, T_g5[:3, :3], self.model.T_co_g)
+            mid = 0.5 * (wp1.T_base_g[:3, 3] + wp4_guess.T_base_g[:3, 3])
             T_g3 = T_g5.copy()
             T_g3[:3, 3] = [mid[0], mid[1], planning.table.height_m + planning.transfer_height_m]
             try:
                 wp3 = self._ik("wp3", T_g3, wp1.q)
-                wp4 = self._ik("wp4", T_g4, wp3.q)
-                wp5 = self._ik("wp5", T_g5, wp4.q)
+                wp4 = self._ik("wp4", wp4_guess.T_base_g, wp3.q)
+                wp5 = Waypoint("wp5", T_g5, T_co5, self._ik("wp5", T_g5, wp4.q).q)
             except _Reject as rej:
                 last_reject = rej
                 continue
-            place = (yaw, wp3, wp4, wp5)
-            break
+            option = (yaw, wp3, wp4, wp5)
+            if float(np.max(np.abs(wp5.q - wp4.q))) <= _SAME_BRANCH_RAD:
+                place = option
+                break
+            place = place or option
         if place is None:
-            assert last_reject is not None
-            raise _Reject("placement", "unreachable", f"no placement yaw reachable ({last_reject.detail})")
+            detail = last_reject.detail if last_reject is not None else "no yaw"
+            raise _Reject("placement", "unreachable", f"no placement yaw reachable ({detail})")
         yaw, wp3, wp4, wp5 = place
         T_gr = _shifted(wp5.T_base_g, [0.0, 0.0, planning.retreat_height_m])
         retreat = self._ik("retreat", T_gr, wp5.q)
@@ -396,8 +493,7 @@ class Planner:
         segments.append(descend)
         lift = self._line("lift", descend.q_end, wp1.T_base_g)
         segments.append(lift)
-        segments.append(self._joint("reorient", lift.q_end, wp3.q))
-        segments.append(self._joint("transfer", wp3.q, wp4.q))
+        segments.append(self._through("reorient", (lift.q_end, wp3.q, wp4.q), ("transfer",)))
         place_seg = self._line("place", wp4.q, wp5.T_base_g)
         segments.append(place_seg)
         retreat_seg = self._line("retreat", place_seg.q_end, retreat.T_base_g)
