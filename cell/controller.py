@@ -125,6 +125,7 @@ class CellController:
         self._execute_task: asyncio.Task[None] | None = None
         self._lock = asyncio.Lock()
         self._failed_in_a_row = 0
+        self._interrupt_reason = "stopped"
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -205,6 +206,7 @@ class CellController:
             new_state = apply_command(self.state, cmd)
             if cmd in (Command.STOP, Command.HOLD, Command.ABORT, Command.SUSPEND):
                 # The robot stops first, then the running pick is cancelled, then the state changes.
+                self._interrupt_reason = f"{cmd.value} command"
                 await self._stop_motion()
                 await self._cancel_execute()
             self._set_state(new_state, reason=f"{cmd.value} command")
@@ -224,6 +226,7 @@ class CellController:
         async with self._lock:
             job = self.jobs.get(job_id)
             if job.status is JobStatus.RUNNING and self.current_job_id == job_id:
+                self._interrupt_reason = f"job cancelled ({reason})"
                 await self._stop_motion()
                 await self._cancel_execute()
                 job = self.jobs.cancel(job_id, reason)
@@ -385,7 +388,10 @@ class CellController:
                 continue
             runner = PickRunner(self.ctx, self._set_phase)
             if not recovered:
-                await self._recover_pose(runner)
+                try:
+                    await self._recover_pose(runner)
+                except PickInterrupted:
+                    return  # a stop arrived during the move to the observation pose
                 recovered = True
             record = PickRecord(job_id=job.id, attempt=job.attempts + 1, started_at=time.time())
             produce = None if job.spec.produce == "any" else job.spec.produce
@@ -398,6 +404,15 @@ class CellController:
                 )
             except PickInterrupted:
                 record.outcome, record.reason = PickOutcome.INTERRUPTED, "motion stopped"
+            except asyncio.CancelledError:
+                # Stop, Hold, Abort or a cancelled job: the robot is already stopped. Keep the
+                # record of the cut-short pick, then let the cancellation through.
+                record.outcome = PickOutcome.INTERRUPTED
+                record.reason = f"interrupted: {self._interrupt_reason}"
+                if record.phases and record.phases[-1].end_s is None:
+                    record.phases[-1].end_s = self.ctx.clock()
+                self._account(job, record)
+                raise
             finally:
                 self.last_perception = runner.perception
                 self.last_frame = runner.frame

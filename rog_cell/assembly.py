@@ -161,8 +161,14 @@ def build_sim_cell(
     events: EventBus | None = None,
     complete_when_idle: bool = False,
     disturbance: Disturbance | None = None,
+    restock: bool = False,
 ) -> SimCell:
     """Build the simulated cell described by ``config`` (every driver kind must be ``sim``).
+
+    Args:
+        scene: the table's first scene (default: a seeded one from ``scene_spec``).
+        restock: refill an empty table with the next seeded scene (a feeder), so a long-running
+            simulated service never starves; off, an empty table suspends the cell (starved).
 
     Raises:
         ConfigError: a driver kind other than ``sim``, or an unreachable observation pose.
@@ -195,6 +201,9 @@ def build_sim_cell(
         pad_height_m=config.planning.fingers.pad_height_m,
         disturbance=disturbance,
         seed=seed,
+        restock=(lambda n: make_scene(config, scene_spec or SceneSpec(), seed + 7919 * n))
+        if restock
+        else None,
     )
     robot = SimRobot(config.robot, clock, planner.joint_limits, q0)
     robot_box["robot"] = robot

@@ -40,7 +40,12 @@ def test_serve_answers_health_on_loopback(tmp_path: Path) -> None:
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        env={**os.environ, "ROG_CELL_NAME": "test-cell"},
+        env={
+            **os.environ,
+            "ROG_CELL_NAME": "test-cell",
+            "ROG_CELL_DATABASE__PATH": str(tmp_path / "cell.db"),
+            "ROG_CELL_AUTH__TOKEN_FILE": str(tmp_path / "tokens.json"),
+        },
     )
     try:
         deadline = time.monotonic() + 60

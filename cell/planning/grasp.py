@@ -87,18 +87,22 @@ def _pose(R: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray[np.float64]
 def _clear_of_table(
     T: NDArray[np.float64], body: BodyEstimate, planning: PlanningConfig, stroke_m: float
 ) -> NDArray[np.float64]:
-    """Raise the TCP (in base z) just enough for the open fingertips to clear the table.
+    """Raise the TCP (in base z) just enough for the open fingertips and the gripper body to clear
+    the table.
 
-    Small produce are lower than the finger pads are tall; lifting the grasp by up to 40 % of the
+    Small produce are lower than the finger pads are tall; lifting the grasp by up to 50 % of the
     body radius keeps the body between the pads (:func:`check_grasp` verifies it).
     """
     limit = planning.table.height_m + planning.table_clearance_m + 0.001
     lowest = min(
-        float(_box_corners(T, centre, half)[:, 2].min())
-        for centre, half in _finger_boxes(T, stroke_m, planning.fingers)
+        min(
+            float(_box_corners(T, centre, half)[:, 2].min())
+            for centre, half in _finger_boxes(T, stroke_m, planning.fingers)
+        ),
+        _body_cylinder_lowest_z(T, planning.fingers),
     )
     lift = limit - lowest
-    if 0.0 < lift <= 0.4 * body.radius_m:
+    if 0.0 < lift <= 0.5 * body.radius_m:
         T = T.copy()
         T[2, 3] += lift
     return T

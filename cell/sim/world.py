@@ -93,6 +93,8 @@ class SimWorld:
         success_tilt_deg: root-down tolerance of a successful placement.
         disturbance: optional disturbance model.
         seed: seeds the disturbance model.
+        restock: when set, an empty table is refilled with ``restock(n)`` (n = 1, 2, ...) the
+            next time the camera looks, like a feeder; without it an empty table starves the cell.
     """
 
     def __init__(
@@ -106,8 +108,11 @@ class SimWorld:
         success_tilt_deg: float = 20.0,
         disturbance: Disturbance | None = None,
         seed: int = 0,
+        restock: Callable[[int], Scene] | None = None,
     ) -> None:
         self.holders = dict(holders)
+        self._restock = restock
+        self._restocks = 0
         self._tcp_pose = tcp_pose
         self._finger_width = finger_width_m
         self._pad_height = pad_height_m
@@ -131,6 +136,9 @@ class SimWorld:
 
         Instance ids in renders follow this scene's order; :meth:`table_indices` maps them back.
         """
+        if not self._on_table and self._carried is None and self._restock is not None:
+            self._restocks += 1
+            self.load_scene(self._restock(self._restocks))
         return replace(self.scene, produce=tuple(self._on_table[i] for i in sorted(self._on_table)))
 
     def table_indices(self) -> list[int]:

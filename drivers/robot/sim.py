@@ -271,8 +271,18 @@ class SimRobot:
         next_wall = loop.time()
         while not self._closed:
             next_wall += wall_period
-            await asyncio.sleep(max(0.0, next_wall - loop.time()))
+            wake = next_wall
+            active = self._active
+            if active is not None and self._brake is None:
+                # Wake exactly when the motion ends, so a scaled clock adds no dead time after it.
+                end_wall = loop.time() + self._clock.wall_period(
+                    active.t0 + active.duration - self._clock.now()
+                )
+                wake = min(wake, end_wall)
+            await asyncio.sleep(max(0.0, wake - loop.time()))
             self._tick(self._clock.now())
+            if wake < next_wall:
+                next_wall = wake
 
 
 def _interpolate(samples: SampledTrajectory, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

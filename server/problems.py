@@ -1,0 +1,227 @@
+"""Errors as RFC 9457 problem+json, mapped in one place from domain errors.
+
+``cell/`` raises typed domain errors and knows nothing of HTTP; :func:`install_problem_handlers`
+maps each to a status and a :class:`Problem` body naming the offending field. The validation
+handler returns only location, message and type — never the input, which may hold NaN that JSON
+cannot carry (the default handler would then answer 500).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from rog_cell.cell.controller import UnknownHolder
+from rog_cell.cell.devices import DeviceFault
+from rog_cell.cell.errors import CellError
+from rog_cell.cell.jobs import JobNotFound, JobStateError
+from rog_cell.cell.manual_motion import ManualMotionInvalid, ManualMotionRefused
+from rog_cell.cell.motion import MotionError
+from rog_cell.cell.packml import CommandRefused
+
+from .store import IdempotencyConflict
+
+__all__ = [
+    "ApiError",
+    "BodySizeLimit",
+    "FieldError",
+    "PROBLEM_RESPONSES",
+    "Problem",
+    "install_problem_handlers",
+    "problem_response",
+]
+
+log = logging.getLogger("rog_cell.server")
+
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+
+
+class FieldError(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class Problem(BaseModel):
+    """An error (RFC 9457) with the offending ``field`` and, for refused commands, the cell state."""
+
+    type: str = "about:blank"
+    title: str
+    status: int
+    detail: str
+    field: str | None = None
+    errors: list[FieldError] | None = None
+    state: str | None = None
+    allowed: list[str] | None = None
+
+
+class ApiError(Exception):
+    """An error raised by a route handler (mapped to problem+json with ``status``)."""
+
+    def __init__(self, status: int, title: str, detail: str, *, field: str | None = None) -> None:
+        self.status = status
+        self.title = title
+        self.detail = detail
+        self.field = field
+        super().__init__(detail)
+
+
+def _doc(description: str) -> dict[str, Any]:
+    return {
+        "model": Problem,
+        "description": description,
+        "content": {PROBLEM_MEDIA_TYPE: {"schema": {"$ref": "#/components/schemas/Problem"}}},
+    }
+
+
+PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
+    400: _doc("Malformed request"),
+    401: _doc("Missing or unknown bearer token"),
+    403: _doc("The token's role may not do this"),
+    404: _doc("Not found"),
+    409: _doc("Refused in the current state"),
+    413: _doc("Request body too large"),
+    422: _doc("Invalid request (the field is named)"),
+    500: _doc("Internal error"),
+}
+"""Documented on every route so that every answer matches the OpenAPI document."""
+
+
+def problem_response(
+    status: int, title: str, detail: str, *, headers: dict[str, str] | None = None, **extra: Any
+) -> JSONResponse:
+    body = Problem(title=title, status=status, detail=detail, **extra)
+    return JSONResponse(
+        body.model_dump(exclude_none=True), status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers
+    )
+
+
+def _loc_field(loc: tuple[Any, ...] | list[Any]) -> str:
+    parts = [str(p) for p in loc]
+    if parts and parts[0] in ("body", "query", "path", "header"):
+        parts = parts[1:] or parts
+    return ".".join(parts)
+
+
+def install_problem_handlers(app: FastAPI) -> None:
+    """Register the handlers that turn every error into problem+json."""
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = [
+            FieldError(
+                loc=[p if isinstance(p, int) else str(p) for p in e.get("loc", ())],
+                msg=e["msg"],
+                type=e["type"],
+            )
+            for e in exc.errors()
+        ]
+        first = errors[0] if errors else None
+        field = _loc_field(first.loc) if first else None
+        detail = f"{field}: {first.msg}" if first else "invalid request"
+        return problem_response(
+            422, "Invalid request", detail, field=field, errors=[e.model_dump() for e in errors]
+        )
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        return problem_response(
+            exc.status_code, str(exc.detail), str(exc.detail), headers=getattr(exc, "headers", None)
+        )
+
+    @app.exception_handler(ApiError)
+    async def _api(request: Request, exc: ApiError) -> JSONResponse:
+        headers = {"WWW-Authenticate": "Bearer"} if exc.status == 401 else None
+        return problem_response(exc.status, exc.title, exc.detail, field=exc.field, headers=headers)
+
+    @app.exception_handler(CellError)
+    async def _cell(request: Request, exc: CellError) -> JSONResponse:
+        if isinstance(exc, CommandRefused):
+            return problem_response(
+                409,
+                "Command refused",
+                str(exc),
+                field="command",
+                state=exc.state.value,
+                allowed=[c.value for c in exc.allowed],
+            )
+        if isinstance(exc, JobNotFound):
+            return problem_response(404, "Job not found", f"no job {exc.args[0]!r}", field="job_id")
+        if isinstance(exc, UnknownHolder):
+            return problem_response(422, "Unknown holder", str(exc), field="holder")
+        if isinstance(exc, JobStateError):
+            return problem_response(409, "Job state", str(exc), field="job_id")
+        if isinstance(exc, IdempotencyConflict):
+            return problem_response(422, "Idempotency-Key reused", str(exc), field="Idempotency-Key")
+        if isinstance(exc, ManualMotionRefused):
+            return problem_response(409, "Manual motion refused", str(exc), state=exc.state.value)
+        if isinstance(exc, ManualMotionInvalid):
+            return problem_response(422, "Manual motion invalid", str(exc), field=exc.field)
+        if isinstance(exc, MotionError):
+            return problem_response(422, "Motion invalid", str(exc))
+        if isinstance(exc, DeviceFault):
+            return problem_response(409, "Device fault", str(exc))
+        log.error("unmapped cell error: %r", exc)
+        return problem_response(409, type(exc).__name__, str(exc))
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("internal error on %s %s", request.method, request.url.path)
+        return problem_response(500, "Internal error", f"{type(exc).__name__}: {exc}")
+
+
+class BodySizeLimit:
+    """ASGI middleware: answer 413 (problem+json) to a request body over ``max_bytes``."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        for name, value in scope.get("headers", []):
+            if name == b"content-length":
+                try:
+                    too_big = int(value) > self.max_bytes
+                except ValueError:
+                    too_big = False
+                if too_big:
+                    await self._reject(scope, receive, send)
+                    return
+        seen = 0
+
+        async def limited() -> Message:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.max_bytes:
+                    raise _TooLarge(self.max_bytes)
+            return message
+
+        try:
+            await self.app(scope, limited, send)
+        except _TooLarge:
+            await self._reject(scope, receive, send)
+
+    async def _reject(self, scope: Scope, receive: Receive, send: Send) -> None:
+        response = problem_response(
+            413, "Request body too large", f"the body exceeds {self.max_bytes} bytes", field="body"
+        )
+        await response(scope, receive, send)
+
+
+class _TooLarge(HTTPException):
+    """Raised while a handler reads an oversized body (FastAPI re-raises HTTP exceptions)."""
+
+    def __init__(self, max_bytes: int) -> None:
+        super().__init__(413, f"Request body too large (over {max_bytes} bytes)")

@@ -1,0 +1,44 @@
+"""``/cell``: the PackML state, pick phase, current job and counters; PackML commands."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from ..auth import Role
+from ..deps import ALL_ROLES, ServiceDep, allow
+from ..schemas import CellPublic, CommandRequest, CountersPublic
+from ..service import CellService
+
+router = APIRouter(prefix="/cell", tags=["cell"])
+
+
+def cell_public(service: CellService) -> CellPublic:
+    s = service.cell.controller.status()
+    return CellPublic(
+        state=s.state.value,
+        phase=None if s.phase is None else s.phase.value,
+        job_id=s.job_id,
+        allowed=[c.value for c in s.allowed],
+        reason=s.reason,
+        counters=CountersPublic.model_validate(s.counters),
+        queue_length=service.jobs.queued_count(),
+        last_seq=s.last_seq,
+    )
+
+
+@router.get("", **allow(*ALL_ROLES))
+async def get_cell(service: ServiceDep) -> CellPublic:
+    """The cell now."""
+    return cell_public(service)
+
+
+@router.post("/commands", **allow(Role.OPERATOR))
+async def post_command(body: CommandRequest, service: ServiceDep) -> CellPublic:
+    """Apply a PackML command; refused in the current state → 409 with the state and allowed commands.
+
+    Any manual motion is stopped first. The answer is the cell right after the command (an acting
+    state such as Resetting completes by itself; follow ``/ws/events`` or ``GET /cell``).
+    """
+    await service.manual.stop()
+    await service.cell.controller.command(body.command)
+    return cell_public(service)

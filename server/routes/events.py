@@ -1,0 +1,44 @@
+"""``/events`` (stored events after a sequence number) and ``/metrics`` (Prometheus text)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+from fastapi.responses import PlainTextResponse
+
+from ..deps import ALL_ROLES, ServiceDep, allow
+from ..schemas import EventPublic, EventsPublic
+
+router = APIRouter(tags=["events"])
+
+
+@router.get("/events", **allow(*ALL_ROLES))
+async def list_events(
+    service: ServiceDep,
+    after_seq: Annotated[int, Query(ge=0, le=2**62)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> EventsPublic:
+    """Stored events with ``seq > after_seq``, oldest first (what ``/ws/events`` replays)."""
+    rows = service.events.stored_since(after_seq, limit=limit)
+    data = [EventPublic(seq=e.seq, kind=e.kind, time=e.time, data=e.data) for e in rows]
+    return EventsPublic(data=data, count=len(data), last_seq=service.events.last_seq)
+
+
+metrics_router = APIRouter(tags=["metrics"])
+
+
+@metrics_router.get(
+    "/metrics",
+    response_class=PlainTextResponse,
+    responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}},
+    **allow(*ALL_ROLES),
+)
+async def get_metrics(service: ServiceDep) -> str:
+    """Prometheus text: picks by outcome, cycle-time histogram, state, queue length."""
+    return service.metrics.render(
+        state=service.cell.controller.state,
+        queue_length=service.jobs.queued_count(),
+        status_clients=service.status.client_count,
+        event_write_errors=service.events.write_errors,
+    )

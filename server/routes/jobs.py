@@ -1,0 +1,99 @@
+"""``/jobs``: create (with ``Idempotency-Key``), list, get with its picks, cancel."""
+
+from __future__ import annotations
+
+import hashlib
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Path, Query, Response, status
+
+from rog_cell.cell.jobs import JobSpec, JobStatus
+
+from ..auth import Role
+from ..deps import ALL_ROLES, ServiceDep, allow
+from ..schemas import JobCreate, JobPublic, JobsPublic
+from ..store import IdempotencyConflict
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+JobId = Annotated[str, Path(min_length=1, max_length=64)]
+IdempotencyKey = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        min_length=1,
+        max_length=128,
+        pattern=r"^[\x21-\x7e]+$",
+        description="The same key with the same body returns the same job; with another body: 422.",
+    ),
+]
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_201_CREATED,
+    responses={200: {"model": JobPublic, "description": "A retry: the job this key created"}},
+    **allow(Role.MES),
+)
+async def create_job(
+    body: JobCreate, service: ServiceDep, response: Response, idempotency_key: IdempotencyKey = None
+) -> JobPublic:
+    """Queue a job (the holder must be taught)."""
+    digest = hashlib.sha256(body.model_dump_json().encode()).hexdigest()
+    spec = JobSpec(
+        produce=body.produce,
+        holder=body.holder,
+        count=body.count,
+        priority=body.priority,
+        external_ref=body.external_ref,
+    )
+    if idempotency_key is not None:
+        found = service.jobs.find_by_key(idempotency_key)
+        if found is not None:
+            job, stored = found
+            if stored != digest:
+                raise IdempotencyConflict(idempotency_key, job.id)
+            response.status_code = status.HTTP_200_OK
+            return JobPublic.of(job)
+        with service.jobs.idempotent(idempotency_key, digest):
+            job = await service.cell.controller.submit(spec)
+    else:
+        job = await service.cell.controller.submit(spec)
+    response.headers["Location"] = f"{router.prefix}/{job.id}"
+    return JobPublic.of(job)
+
+
+@router.get("", **allow(*ALL_ROLES))
+async def list_jobs(
+    service: ServiceDep,
+    status_: Annotated[list[JobStatus] | None, Query(alias="status", description="any of these")] = None,
+    produce: Annotated[str | None, Query(max_length=16)] = None,
+    holder: Annotated[str | None, Query(max_length=32)] = None,
+    external_ref: Annotated[str | None, Query(max_length=128)] = None,
+    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+) -> JobsPublic:
+    """Jobs matching every filter, newest first."""
+    page = service.jobs.list(
+        statuses=tuple(status_ or ()),
+        produce=produce,
+        holder=holder,
+        external_ref=external_ref,
+        offset=offset,
+        limit=limit,
+    )
+    return JobsPublic(data=[JobPublic.of(j) for j in page.jobs], count=page.count)
+
+
+@router.get("/{job_id}", **allow(*ALL_ROLES))
+async def get_job(job_id: JobId, service: ServiceDep) -> JobPublic:
+    """A job, its status and its pick attempts so far."""
+    job = service.jobs.get(job_id)
+    return JobPublic.of(job, service.picks.for_job(job_id))
+
+
+@router.post("/{job_id}/cancel", **allow(Role.MES, Role.OPERATOR))
+async def cancel_job(job_id: JobId, service: ServiceDep) -> JobPublic:
+    """Cancel a queued or running job; a running job's robot motion stops first."""
+    job = await service.cell.controller.cancel_job(job_id)
+    return JobPublic.of(job, service.picks.for_job(job_id))

@@ -1,0 +1,208 @@
+"""The running service: the persistent stores, the simulated cell and the streams, started together.
+
+:meth:`CellService.open` (the app lifespan) does, in order:
+
+1. open the database (migrations), mark jobs left ``running`` by a previous process ``interrupted``
+   (their picks stay stored); queued jobs stay queued;
+2. seed the holders from the config into an empty database;
+3. build the cell with :func:`~rog_cell.assembly.build_sim_cell` around the SQLite job queue and
+   the persistent event bus (sequence numbers continue from the database);
+4. keep the cell's holder map in step with the holder store (the controller reads it at the start
+   of each pick), store every pick record, start the cell — it starts in **Stopped** and waits for
+   Reset/Start; nothing moves by itself — and the status stream.
+
+:meth:`CellService.close` stops the status stream and any manual motion, closes the cell (the
+controller stops the robot first) and the database.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rog_cell.assembly import SimCell, build_sim_cell
+from rog_cell.cell.config import CellConfig
+from rog_cell.cell.kinematics import fk_flange, ik_nearest
+from rog_cell.cell.manual_motion import ManualMotion, ManualMotionInvalid
+from rog_cell.cell.planning import holder_gripper_point
+from rog_cell.cell.records import PickRecord
+from rog_cell.cell.sim.world import HolderSite
+
+from .auth import TokenRegistry, load_tokens
+from .metrics import Metrics
+from .store import Database, HolderRecord, HolderStore, PersistentEventBus, PickStore, SqliteJobQueue
+from .store.json import dumps
+from .streams import StatusBroadcaster
+
+__all__ = ["CellService"]
+
+log = logging.getLogger("rog_cell.server")
+
+
+@dataclass
+class CellService:
+    """Everything the routes use (held in ``app.state.service``)."""
+
+    config: CellConfig
+    db: Database
+    jobs: SqliteJobQueue
+    events: PersistentEventBus
+    picks: PickStore
+    holders: HolderStore
+    cell: SimCell
+    manual: ManualMotion
+    status: StatusBroadcaster
+    metrics: Metrics
+    tokens: TokenRegistry
+    interrupted_on_start: list[str] = field(default_factory=list)
+    started_at: float = field(default_factory=time.time)
+
+    @classmethod
+    async def open(cls, config: CellConfig) -> CellService:
+        """Open the stores, recover, build and start the cell (see the module docstring)."""
+        tokens = load_tokens(config)
+        db = Database(config.database.path)
+        try:
+            jobs = SqliteJobQueue(db)
+            interrupted = jobs.recover()
+            holders = HolderStore(db)
+            holders.seed(config.planning.holders)
+            events = PersistentEventBus(db)
+            picks = PickStore(db)
+            cell = build_sim_cell(config, jobs=jobs, events=events, restock=True)
+        except BaseException:
+            db.close()
+            raise
+        controller = cell.controller
+        manual = ManualMotion(
+            cell.robot,
+            cell.planner,
+            config.manual_motion,
+            cell_state=lambda: controller.state,
+            job_running=lambda: controller.current_job_id is not None,
+        )
+        metrics = Metrics()
+        service_box: dict[str, CellService] = {}
+        status = StatusBroadcaster(
+            lambda tick: service_box["s"].status_sample(tick),
+            dumps,
+            rate_hz=config.server.status_rate_hz,
+            queue_size=config.server.status_queue_size,
+            slow_client_timeout_s=config.server.slow_client_timeout_s,
+        )
+        service = cls(
+            config=config,
+            db=db,
+            jobs=jobs,
+            events=events,
+            picks=picks,
+            holders=holders,
+            cell=cell,
+            manual=manual,
+            status=status,
+            metrics=metrics,
+            tokens=tokens,
+            interrupted_on_start=interrupted,
+        )
+        service_box["s"] = service
+        service.sync_holders()
+        controller.record_listeners.append(service._on_record)
+        events.publish("service", {"event": "started", "interrupted_jobs": interrupted})
+        await cell.start()
+        status.start()
+        log.info("service: started (%d interrupted job(s), db %s)", len(interrupted), db.path)
+        return service
+
+    async def close(self) -> None:
+        """Stop the streams and manual motion, close the cell (robot stopped first) and the database."""
+        await self.status.close()
+        await self.manual.stop()
+        try:
+            await self.cell.close()
+        finally:
+            try:
+                self.events.publish("service", {"event": "stopped"})
+            finally:
+                self.db.close()
+
+    # -- holders -----------------------------------------------------------------------------
+
+    def sync_holders(self) -> None:
+        """Make the cell's holder map (and the simulated world's holder sites) match the store."""
+        records = self.holders.all()
+        poses = self.cell.holders
+        poses.clear()
+        poses.update({hid: h.T_base_co for hid, h in records.items()})
+        T_co_g = self.cell.model.T_co_g
+        self.cell.world.holders = {
+            hid: HolderSite(holder_gripper_point(h.T_base_co, T_co_g), h.radius_m)
+            for hid, h in records.items()
+        }
+
+    def teach_holder(self, holder_id: str, radius_m: float) -> HolderRecord:
+        """Record the robot's current flange pose ``T_base_co*`` and joints from ONE state sample."""
+        state = self.cell.robot.state()
+        q = np.asarray(state.q, dtype=np.float64).copy()
+        T_base_co = fk_flange(self.cell.model, q)
+        record = self.holders.put(holder_id, T_base_co, joints_rad=q, radius_m=radius_m, source="taught")
+        self.sync_holders()
+        self.events.publish("holder", {"holder": holder_id, "action": "taught", "joints_rad": q})
+        return record
+
+    def put_holder(self, holder_id: str, T_base_co: NDArray[np.float64], radius_m: float) -> HolderRecord:
+        """Set a holder from an explicit flange pose, refused outside the workspace or IK.
+
+        Raises:
+            ManualMotionInvalid: the pose's TCP is outside the workspace box or not reachable.
+        """
+        if not self.manual.in_workspace(T_base_co):
+            raise ManualMotionInvalid(
+                "flange_pose", "the TCP of this flange pose is outside the workspace box"
+            )
+        q_ref = np.asarray(self.config.motion.home_joints_rad, dtype=np.float64)
+        ik = ik_nearest(self.cell.model, T_base_co, q_ref)
+        if not ik.ok:
+            raise ManualMotionInvalid("flange_pose", f"flange pose is not reachable: {ik.message}")
+        record = self.holders.put(holder_id, T_base_co, joints_rad=None, radius_m=radius_m, source="explicit")
+        self.sync_holders()
+        self.events.publish("holder", {"holder": holder_id, "action": "set"})
+        return record
+
+    def delete_holder(self, holder_id: str) -> bool:
+        existed = self.holders.delete(holder_id)
+        if existed:
+            self.sync_holders()
+            self.events.publish("holder", {"holder": holder_id, "action": "deleted"})
+        return existed
+
+    # -- streams and records -----------------------------------------------------------------
+
+    def _on_record(self, record: PickRecord) -> None:
+        try:
+            self.picks.add(record)
+        except Exception as exc:  # noqa: BLE001 - a storage error must not stop the cell
+            log.error("picks: could not store attempt %d of job %s: %s", record.attempt, record.job_id, exc)
+        self.metrics.observe_pick(record)
+
+    def status_sample(self, tick: int) -> dict[str, Any]:
+        """One status-stream sample (state, phase, joints), without the per-client drop count."""
+        controller = self.cell.controller
+        robot_state = self.cell.robot.state()
+        q = robot_state.q
+        p_base_co = fk_flange(self.cell.model, q)[:3, 3]
+        return {
+            "type": "status",
+            "seq": tick,
+            "time": time.time(),
+            "state": controller.state.value,
+            "phase": None if controller.phase is None else controller.phase.value,
+            "job_id": controller.current_job_id,
+            "joints_rad": [float(v) for v in q],
+            "moving": bool(robot_state.moving),
+            "p_base_co_m": [float(v) for v in p_base_co],
+        }

@@ -1,0 +1,189 @@
+"""The cell state machine on the simulated cell: picks end root-down, Stop/Hold/Abort stop the robot
+first, faults abort with the reason, starvation suspends, events are sequenced."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from rog_cell.assembly import SceneSpec, SimCell, build_sim_cell, make_scene
+from rog_cell.cell.config import load_config
+from rog_cell.cell.jobs import JobSpec, JobStatus
+from rog_cell.cell.packml import Command, CommandRefused, State
+from rog_cell.cell.records import PickOutcome, PickPhase
+
+ENV = {"ROG_CELL_ROBOT__TIME_SCALE": "10", "ROG_CELL_PERCEPTION__SEGMENTER__BACKEND": "truth"}
+
+
+def make_cell(seed: int = 3, **kw: object) -> SimCell:
+    cfg = load_config(None, env=ENV)
+    return build_sim_cell(cfg, scene=make_scene(cfg, SceneSpec(kind="tomato"), seed), seed=seed, **kw)  # type: ignore[arg-type]
+
+
+async def wait_for(pred: Callable[[], bool], timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not reached in time")
+        await asyncio.sleep(0.002)
+
+
+async def ready(cell: SimCell) -> None:
+    await cell.start()
+    await cell.controller.command(Command.RESET)
+    await wait_for(lambda: cell.controller.state is State.IDLE)
+
+
+def test_seeded_job_places_produce_root_down() -> None:
+    async def scenario() -> None:
+        cell = make_cell(complete_when_idle=True)
+        ctl = cell.controller
+        await ready(cell)
+        job = await ctl.submit(JobSpec(produce="tomato", holder="h1", count=1))
+        await ctl.command(Command.START)
+        await wait_for(lambda: ctl.state is State.COMPLETE)
+        await cell.close()
+        assert cell.jobs.get(job.id).status is JobStatus.SUCCEEDED
+        record = ctl.records[-1]
+        assert record.outcome is PickOutcome.SUCCESS
+        assert record.score is not None and record.score["root_down_error_deg"] < 20.0
+        phases = [p.phase for p in record.phases]
+        assert phases == list(PickPhase)  # observe … home, in order
+        assert all(p.end_s is not None and p.end_s >= p.start_s for p in record.phases)
+        assert record.plan is not None and set(record.plan["waypoints"]) >= {"wp0", "wp1", "wp2", "wp5"}
+        assert record.truth["normal_err_deg"] < 10.0
+        assert ctl.counters.succeeded == 1 and ctl.counters.per_produce == {"tomato": 1}
+        # Every state, phase, pick and job event has a strictly increasing sequence number.
+        seqs = [e.seq for e in cell.events.since(0)]
+        assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+        kinds = {e.kind for e in cell.events.since(0)}
+        assert {"state", "phase", "pick", "job"} <= kinds
+
+    asyncio.run(scenario())
+
+
+def test_refused_command_leaves_the_state_unchanged() -> None:
+    async def scenario() -> None:
+        cell = make_cell()
+        await cell.start()
+        with pytest.raises(CommandRefused) as info:
+            await cell.controller.command(Command.START)
+        assert info.value.state is State.STOPPED
+        assert Command.RESET in info.value.allowed
+        assert cell.controller.state is State.STOPPED
+        await cell.close()
+
+    asyncio.run(scenario())
+
+
+@pytest.mark.parametrize(
+    ("command", "final"),
+    [(Command.STOP, State.STOPPED), (Command.HOLD, State.HELD), (Command.ABORT, State.ABORTED)],
+)
+def test_stop_hold_abort_mid_motion_stop_the_robot_first(command: Command, final: State) -> None:
+    async def scenario() -> None:
+        cell = make_cell()
+        ctl = cell.controller
+        await ready(cell)
+        job = await ctl.submit(JobSpec(produce="tomato", holder="h1", count=1))
+        await ctl.command(Command.START)
+        await wait_for(lambda: ctl.phase is PickPhase.REORIENT and cell.robot.is_moving())
+        await ctl.command(command)
+        # The command returns once the robot has stopped; the state follows.
+        assert not cell.robot.is_moving()
+        assert np.all(cell.robot.state().qd == 0.0)
+        await wait_for(lambda: ctl.state is final)
+        q_stopped = cell.robot.state().q.copy()
+        await asyncio.sleep(0.2)  # nothing moves by itself
+        assert np.array_equal(cell.robot.state().q, q_stopped)
+        assert ctl.records[-1].outcome is PickOutcome.INTERRUPTED
+        status = cell.jobs.get(job.id).status
+        assert status is {State.STOPPED: JobStatus.QUEUED, State.HELD: JobStatus.RUNNING}.get(final, status)
+        await cell.close()
+
+    asyncio.run(scenario())
+
+
+def test_driver_fault_ends_in_aborted_with_the_reason_and_clear_reset_recover() -> None:
+    async def scenario() -> None:
+        cell = make_cell()
+        ctl = cell.controller
+        await ready(cell)
+        job = await ctl.submit(JobSpec(produce="tomato", holder="h1", count=1))
+        await ctl.command(Command.START)
+        await wait_for(lambda: ctl.phase is PickPhase.TRANSFER)
+        cell.robot.inject_fault("protective_stop")
+        await wait_for(lambda: ctl.state is State.ABORTED)
+        assert ctl.reason is not None and "protective stop" in ctl.reason and "1001" in ctl.reason
+        assert not cell.robot.is_moving()
+        assert cell.jobs.get(job.id).status is JobStatus.FAILED
+        fault_events = [e for e in cell.events.since(0) if e.kind == "fault"]
+        assert fault_events and fault_events[-1].data["code"] == 1001
+        # Reset is refused until Clear; Clear → Stopped, Reset → Idle; the arm never moved.
+        q = cell.robot.state().q.copy()
+        with pytest.raises(CommandRefused):
+            await ctl.command(Command.RESET)
+        await ctl.command(Command.CLEAR)
+        await wait_for(lambda: ctl.state is State.STOPPED)
+        await ctl.command(Command.RESET)
+        await wait_for(lambda: ctl.state is State.IDLE)
+        assert cell.robot.state().fault is None
+        assert np.array_equal(cell.robot.state().q, q)
+        await cell.close()
+
+    asyncio.run(scenario())
+
+
+def test_starved_cell_suspends_and_unsuspend_retries() -> None:
+    async def scenario() -> None:
+        cfg = load_config(None, env=ENV)
+        empty = make_scene(cfg, SceneSpec(kind="tomato"), 5)
+        cell = build_sim_cell(cfg, scene=empty, seed=5)
+        cell.world.load_scene(type(empty)(table=empty.table, lighting=empty.lighting, produce=()))
+        ctl = cell.controller
+        await ready(cell)
+        job = await ctl.submit(JobSpec(produce="any", holder="h1", count=1))
+        await ctl.command(Command.START)
+        await wait_for(lambda: ctl.state is State.SUSPENDED)
+        assert ctl.reason is not None and "starved" in ctl.reason
+        assert ctl.records[-1].outcome is PickOutcome.NO_PRODUCE
+        # Produce arrives; Unsuspend retries and the job completes.
+        cell.world.load_scene(make_scene(cfg, SceneSpec(kind="onion"), 6))
+        await ctl.command(Command.UNSUSPEND)
+        await wait_for(lambda: cell.jobs.get(job.id).status is JobStatus.SUCCEEDED)
+        assert ctl.records[-1].outcome is PickOutcome.SUCCESS
+        await cell.close()
+
+    asyncio.run(scenario())
+
+
+def test_cancelling_the_running_job_stops_the_robot() -> None:
+    async def scenario() -> None:
+        cell = make_cell()
+        ctl = cell.controller
+        await ready(cell)
+        job = await ctl.submit(JobSpec(produce="tomato", holder="h1", count=2))
+        await ctl.command(Command.START)
+        await wait_for(lambda: ctl.phase is PickPhase.REORIENT and cell.robot.is_moving())
+        cancelled = await ctl.cancel_job(job.id)
+        assert cancelled.status is JobStatus.CANCELLED
+        assert not cell.robot.is_moving()
+        assert ctl.state is State.EXECUTE  # the cell waits for the next job
+        await cell.close()
+
+    asyncio.run(scenario())
+
+
+def test_unknown_holder_is_refused_at_submit() -> None:
+    async def scenario() -> None:
+        cell = make_cell()
+        from rog_cell.cell.controller import UnknownHolder
+
+        with pytest.raises(UnknownHolder):
+            await cell.controller.submit(JobSpec(produce="tomato", holder="nope", count=1))
+
+    asyncio.run(scenario())

@@ -1,0 +1,221 @@
+"""Grasp and placement planning: the paper's equations by hand, root-down placement over a grid of
+root directions, grasp rejections, and whole plans on the FR5."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rog_cell.cell.config import CellConfig, HolderConfig, PoseConfig
+from rog_cell.cell.kinematics import fk_flange, load_fr5_model
+from rog_cell.cell.planning import (
+    PickTarget,
+    Plan,
+    PlanFailure,
+    Planner,
+    align_to_down,
+    check_grasp,
+    connector_pose,
+    fit_body,
+    grasp_candidates,
+    holder_gripper_point,
+    placement_rotations,
+    root_in_gripper,
+    target_frame,
+)
+from rog_cell.cell.pose import angle_between, make_transform, rot_x, rot_z, rotation_angle
+
+CFG = CellConfig()
+DOWN = np.array([0.0, 0.0, -1.0])
+
+
+@pytest.fixture(scope="module")
+def planner() -> Planner:
+    return Planner(load_fr5_model(CFG), CFG, stroke_m=0.05)
+
+
+def sphere_target(
+    center: tuple[float, float, float],
+    radius: float,
+    tilt_deg: float,
+    azimuth_deg: float = 0.0,
+    *,
+    produce: str = "tomato",
+    obstacles: np.ndarray | None = None,
+) -> PickTarget:
+    """A spherical produce with its upper surface points and the root at ``tilt_deg`` from vertical."""
+    t, a = math.radians(tilt_deg), math.radians(azimuth_deg)
+    n = np.array([math.sin(t) * math.cos(a), math.sin(t) * math.sin(a), math.cos(t)])
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(1500, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[d[:, 2] > -0.2]
+    b = np.asarray(center)
+    return PickTarget(
+        produce,  # type: ignore[arg-type]
+        b + radius * n,
+        n,
+        b + radius * d,
+        np.zeros((0, 3)) if obstacles is None else obstacles,
+    )
+
+
+# --------------------------------------------------------------------------- the equations
+
+
+def test_target_frame_is_p_t_equals_c_plus_delta_n() -> None:
+    c = np.array([0.4, 0.1, 0.03])
+    n = np.array([0.0, 0.6, 0.8])
+    T = target_frame(c, n, 0.01)
+    assert np.allclose(T[:3, 3], [0.4, 0.1 + 0.006, 0.03 + 0.008])
+    assert np.allclose(T[:3, 2], n)
+    assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3))
+    # Vertical normal: still a proper frame.
+    assert np.allclose(target_frame(c, [0, 0, 1], -0.02)[:3, 3], c - [0, 0, 0.02])
+
+
+def test_holder_point_and_equation_3_by_hand() -> None:
+    T_co_g = make_transform(None, [0.0, 0.0, 0.17])
+    T_star = make_transform(rot_x(math.pi), [0.3, -0.4, 0.21])  # flange pointing down
+    p_g = holder_gripper_point(T_star, T_co_g)
+    assert np.allclose(p_g, [0.3, -0.4, 0.04])  # 0.17 m below the flange
+    # A gripper turned horizontal (approach along +x): the flange sits 0.17 m behind the point.
+    R_g = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    T_co = connector_pose(p_g, R_g, T_co_g)
+    assert np.allclose(T_co[:3, 3], p_g - np.array([0.17, 0.0, 0.0]))
+    assert np.allclose((T_co @ T_co_g)[:3, 3], p_g)
+    assert np.allclose((T_co @ T_co_g)[:3, :3], R_g)
+
+
+def test_root_in_gripper_frame() -> None:
+    R_g = rot_z(0.3) @ rot_x(math.pi)
+    n = np.array([0.0, 0.0, 1.0])
+    assert np.allclose(root_in_gripper(R_g, n), R_g.T @ n)
+    assert np.allclose(root_in_gripper(R_g, n), [0.0, 0.0, -1.0])  # top-down: root toward the flange
+
+
+@pytest.mark.parametrize("tilt_deg", [0, 20, 45, 70, 90, 120, 179])
+@pytest.mark.parametrize("azimuth_deg", [0, 77, 200])
+def test_placement_turns_the_root_straight_down(tilt_deg: float, azimuth_deg: float) -> None:
+    """Over a grid of root directions and grasp orientations, every placement rotation puts the
+    root direction known in the gripper at world −z, and the first is the closest to the taught one."""
+    t, a = math.radians(tilt_deg), math.radians(azimuth_deg)
+    n = np.array([math.sin(t) * math.cos(a), math.sin(t) * math.sin(a), math.cos(t)])
+    R_grasp = rot_z(0.7) @ rot_x(2.0)
+    n_g = root_in_gripper(R_grasp, n)
+    R_taught = rot_x(math.pi) @ rot_z(0.2)
+    rotations = list(placement_rotations(R_taught, n_g, (0.0, 45.0, -90.0, 180.0)))
+    for _, R in rotations:
+        assert angle_between(R @ n_g, DOWN) < 1e-9
+        assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.linalg.det(R) > 0
+    # Yaw 0 is the minimal rotation from the taught orientation: nothing closer satisfies the
+    # constraint (checked against a dense set of yaws).
+    R0 = align_to_down(R_taught, n_g)
+    best = min(rotation_angle(R_taught, rot_z(math.radians(y)) @ R0) for y in range(-180, 181, 2))
+    assert rotation_angle(R_taught, R0) <= best + 1e-9
+    # The free rotation is about vertical: the root stays down.
+    assert np.allclose(rotations[1][1], rot_z(math.radians(45.0)) @ R0)
+
+
+def test_body_fit_recovers_a_sphere_from_its_cap() -> None:
+    t = sphere_target((0.4, 0.0, 0.02), 0.022, 30.0)
+    body = fit_body(t.body_points_base)
+    assert np.allclose(body.center_base, [0.4, 0.0, 0.02], atol=1e-9)
+    assert body.radius_m == pytest.approx(0.022, abs=1e-9)
+
+
+# --------------------------------------------------------------------------- grasp checks
+
+
+def _first(mode: str, target: PickTarget) -> tuple[object, object]:
+    body = fit_body(target.body_points_base)
+    profile = CFG.planning.profiles[target.produce]
+    cand = next(c for c in grasp_candidates(target, body, profile, CFG.planning, 0.05) if c.mode == mode)
+    return cand, check_grasp(cand, target, body, profile, CFG.planning, 0.05)
+
+
+def test_top_down_closing_axis_is_perpendicular_to_the_roots_horizontal_direction() -> None:
+    target = sphere_target((0.42, 0.0, 0.022), 0.022, 60.0, azimuth_deg=30.0)
+    cand, check = _first("top_down", target)
+    R = cand.T_base_g[:3, :3]  # type: ignore[attr-defined]
+    n_h = np.array([math.cos(math.radians(30.0)), math.sin(math.radians(30.0)), 0.0])
+    assert abs(R[:, 0] @ n_h) < 1e-9 and abs(R[:, 0][2]) < 1e-9
+    assert np.allclose(R[:, 2], DOWN)
+    assert check.ok  # type: ignore[attr-defined]
+
+
+def test_too_wide_produce_is_rejected() -> None:
+    target = sphere_target((0.42, 0.0, 0.028), 0.028, 60.0)  # 56 mm > 50 mm stroke
+    _, check = _first("top_down", target)
+    assert not check.ok and check.reason == "too_wide"  # type: ignore[attr-defined]
+
+
+def test_fingertips_below_the_table_are_rejected() -> None:
+    # Sunk into the table: lifting the grasp by half a radius cannot clear the fingertips.
+    target = sphere_target((0.42, 0.0, 0.0), 0.022, 60.0)
+    cand, check = _first("top_down", target)
+    assert not check.ok and check.reason == "table_collision"  # type: ignore[attr-defined]
+
+
+def test_neighbour_in_the_finger_volume_is_rejected() -> None:
+    clean = sphere_target((0.42, 0.0, 0.022), 0.022, 60.0)
+    cand, check = _first("top_down", clean)
+    assert check.ok  # type: ignore[attr-defined]
+    T = cand.T_base_g  # type: ignore[attr-defined]
+    # A neighbour's surface right where the +x finger comes down.
+    finger_spot = T[:3, 3] + T[:3, 0] * 0.029 + T[:3, 2] * -0.01
+    neighbour = finger_spot + np.random.default_rng(1).normal(scale=0.002, size=(40, 3))
+    target = sphere_target((0.42, 0.0, 0.022), 0.022, 60.0, obstacles=neighbour)
+    _, check = _first("top_down", target)
+    assert not check.ok and check.reason == "neighbour_in_fingers"  # type: ignore[attr-defined]
+
+
+# --------------------------------------------------------------------------- whole plans
+
+
+@pytest.mark.parametrize("tilt_deg", [35.0, 50.0, 70.0, 95.0])
+@pytest.mark.parametrize("azimuth_deg", [0.0, 120.0, 250.0])
+def test_plan_places_the_true_root_down(planner: Planner, tilt_deg: float, azimuth_deg: float) -> None:
+    target = sphere_target((0.42, 0.03, 0.022), 0.022, tilt_deg, azimuth_deg)
+    plan = planner.plan_pick(target, "h1", CFG.planning.holders["h1"])
+    assert isinstance(plan, Plan), getattr(plan, "detail", "")
+    model = planner.model
+    wp = plan.waypoints
+    # wp2 is the grasp; the placement TCP sits at the taught gripper point.
+    T_g2 = fk_flange(model, wp["wp2"].q) @ model.T_co_g
+    T_g5 = fk_flange(model, wp["wp5"].q) @ model.T_co_g
+    assert np.allclose(T_g2, plan.grasp.T_base_g, atol=1e-6)
+    assert np.allclose(T_g5[:3, 3], plan.p_g_star, atol=1e-6)
+    # The root, fixed in the hand at the grasp, ends pointing down at the holder.
+    n_g = T_g2[:3, :3].T @ target.n_base
+    assert angle_between(T_g5[:3, :3] @ n_g, DOWN) < 1e-5
+    # The orientation is kept from wp3 on (paper: only the position changes).
+    for name in ("wp3", "wp4"):
+        assert rotation_angle((fk_flange(model, wp[name].q) @ model.T_co_g)[:3, :3], T_g5[:3, :3]) < 1e-6
+    # Segments chain: each starts where the previous one ends; the pick ends back at wp0.
+    for a, b in zip(plan.segments, plan.segments[1:], strict=False):
+        assert np.allclose(a.q_end, b.q_start, atol=1e-6)
+    assert np.allclose(plan.segments[-1].q_end, wp["wp0"].q)
+    assert plan.segment("descend").kind == "line"
+    # The whole plan stays inside the joint limits when sampled.
+    for seg in plan.segments:
+        q = seg.motion.sample(125.0).q
+        assert np.all(q >= model.lower - 1e-9) and np.all(q <= model.upper + 1e-9)
+
+
+def test_root_facing_up_cannot_be_placed_root_down_and_says_why(planner: Planner) -> None:
+    target = sphere_target((0.42, 0.0, 0.022), 0.022, 0.0)
+    result = planner.plan_pick(target, "h1", CFG.planning.holders["h1"])
+    assert isinstance(result, PlanFailure)
+    reasons = {r.reason for r in result.rejections}
+    assert "place_upward" in reasons  # top-down grasps would have to place from below
+    assert "table_collision" in reasons  # side grasps would put the gripper into the table
+
+
+def test_unreachable_holder_is_a_typed_failure(planner: Planner) -> None:
+    far = HolderConfig(flange_pose=PoseConfig(position_m=(1.5, 0.0, 0.2), rpy_deg=(180.0, 0.0, 0.0)))
+    result = planner.plan_pick(sphere_target((0.42, 0.0, 0.022), 0.022, 50.0), "far", far)
+    assert isinstance(result, PlanFailure)
+    assert {r.stage for r in result.rejections} & {"placement", "ik"}
