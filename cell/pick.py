@@ -40,6 +40,7 @@ PhaseListener = Callable[[PickPhase, dict[str, Any]], None]
 _MOTION_TIMEOUT_MARGIN_S = 5.0
 _OBSTACLE_MIN_HEIGHT_M = 0.006
 _OBSTACLE_STRIDE = 3
+_MAX_BODY_POINTS = 600
 
 
 class PickInterrupted(Exception):  # noqa: N818 - a control-flow signal, not an error
@@ -157,7 +158,10 @@ class PickRunner:
         self, result: PerceptionResult, frame: RgbdFrame, T_base_ca: NDArray[np.float64]
     ) -> PickTarget:
         assert result.centroid_base is not None and result.normal_base is not None and result.produce
-        body_base = transform_points(T_base_ca, result.body_points_ca)
+        body_ca = result.body_points_ca
+        if body_ca.shape[0] > _MAX_BODY_POINTS:  # plenty for the sphere fit and the width check
+            body_ca = body_ca[:: int(np.ceil(body_ca.shape[0] / _MAX_BODY_POINTS))]
+        body_base = transform_points(T_base_ca, body_ca)
         obstacles = np.zeros((0, 3))
         if result.body_mask is not None:
             cfg = self.ctx.config.perception

@@ -219,8 +219,13 @@ def _weights(weights: ArrayLike | None) -> list[float] | None:
 # --------------------------------------------------------------------------------------------
 
 
-def _solve(model: Fr5Model, rows: list[list[float]], q6_hint: float) -> tuple[list[_Raw], float | None]:
+def _solve(
+    model: Fr5Model, rows: list[list[float]], q6_hint: float, only: int | None = None
+) -> tuple[list[_Raw], float | None]:
     """Every analytic branch that reproduces the pose (principal-ish angles, limits ignored).
+
+    With ``only`` (a branch index ``4 i1 + 2 i5 + i3``) just that branch is solved (about an
+    eighth of the work; used to track a continuous path on one branch).
 
     Returns:
         ``(branches, h)``: raw branch tuples ``(q1..q6, branch, |s5|, |s3|)`` and the shoulder
@@ -255,7 +260,12 @@ def _solve(model: Fr5Model, rows: list[list[float]], q6_hint: float) -> tuple[li
     a2sq_a3sq = a2 * a2 + a3 * a3
     two_a2a3 = 2.0 * a2 * a3
     out: list[_Raw] = []
+    o1 = o5 = o3 = -1
+    if only is not None:
+        o1, o5, o3 = only // 4, (only // 2) % 2, only % 2
     for q1, i1 in shoulders:
+        if o1 >= 0 and i1 != o1 and len(shoulders) > 1:
+            continue
         c1 = math.cos(q1)
         s1 = math.sin(q1)
         # 2. wrist (q5). The position form c5 = (p . z1 - d4) / d6 must be within [-1, 1]; the
@@ -274,6 +284,8 @@ def _solve(model: Fr5Model, rows: list[list[float]], q6_hint: float) -> tuple[li
         else:
             wrists = ((s5abs, 0), (-s5abs, 1))
         for s5, i5 in wrists:
+            if o5 >= 0 and i5 != o5 and len(wrists) > 1:
+                continue
             q5 = math.atan2(s5, c5)
             fc5 = math.cos(q5)  # the FK check below uses the returned angle itself
             fs5 = math.sin(q5)
@@ -310,6 +322,8 @@ def _solve(model: Fr5Model, rows: list[list[float]], q6_hint: float) -> tuple[li
             elbows = ((s3abs, 0), (-s3abs, 1)) if s3abs > 0.0 else ((0.0, 0),)
             base_angle = math.atan2(Y, X)
             for s3, i3 in elbows:
+                if o3 >= 0 and i3 != o3 and len(elbows) > 1:
+                    continue
                 q3 = math.atan2(s3, c3)
                 q2 = base_angle - math.atan2(a3 * s3, a2 + a3 * c3)
                 q4 = q234 - q2 - q3
@@ -465,6 +479,7 @@ def ik_nearest(
     *,
     weights: ArrayLike | None = None,
     reject_singular: bool = False,
+    branch: int | None = None,
 ) -> IkResult:
     """The in-limit IK solution nearest to ``q_ref`` for a flange pose.
 
@@ -482,6 +497,9 @@ def ik_nearest(
         reject_singular: Skip solutions near the wrist or shoulder singularity (see
             :data:`WRIST_SINGULAR_SIN`, :data:`SHOULDER_SINGULAR_M`); reason ``singular`` if
             nothing else remains.
+        branch: Try this analytic branch first (e.g. the previous sample's ``IkResult.branch``
+            when tracking a path): when it has an in-limit solution that one is returned, else
+            every branch is considered as usual.
 
     Returns:
         An :class:`IkResult`; ``ok`` is ``False`` with a reason for an unreachable pose or one
@@ -494,7 +512,25 @@ def ik_nearest(
     rows = _pose_rows(T_base_co, "T_base_co")
     ref = _joint_list(q_ref, "q_ref")
     w = _weights(weights)
+    if branch is not None and branch >= 0:
+        raw, h = _solve(model, rows, ref[5], only=branch)
+        if raw:
+            result = _nearest_of(model, raw, h, ref, w, reject_singular)
+            if result.ok:
+                return result
     raw, h = _solve(model, rows, ref[5])
+    return _nearest_of(model, raw, h, ref, w, reject_singular)
+
+
+def _nearest_of(
+    model: Fr5Model,
+    raw: list[_Raw],
+    h: float | None,
+    ref: list[float],
+    w: list[float] | None,
+    reject_singular: bool,
+) -> IkResult:
+    """The in-limit variant of the raw branches nearest ``ref`` (see :func:`ik_nearest`)."""
     if not raw:
         return IkResult(False, None, "unreachable", -1, None, 0, 0, None, h, False)
     shoulder_singular = h is not None and h < SHOULDER_SINGULAR_M

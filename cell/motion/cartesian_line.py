@@ -28,6 +28,7 @@ Frames: every pose is ``T_base_*`` (4, 4), metres; joints rad, j1..j6.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from dataclasses import dataclass, replace
 from typing import Literal, Protocol
@@ -391,10 +392,17 @@ def _track(
     q_knots = np.empty((knots.size, NUM_JOINTS))
     q_prev = q_start
     k_prev = 0
+    branch_prev: int | None = None
+    tracks_branch = "branch" in inspect.signature(kinematics.ik_nearest).parameters
     for i, k in enumerate(knots):
         k = int(k)
         tk = float(t[k])
-        ik = kinematics.ik_nearest(poses[k] @ geometry.T_tcp_co, q_prev)
+        T_k = poses[k] @ geometry.T_tcp_co
+        ik = (
+            kinematics.ik_nearest(T_k, q_prev, branch=branch_prev)
+            if tracks_branch
+            else kinematics.ik_nearest(T_k, q_prev)
+        )
         if step > 1 and (
             not ik.ok or ik.q is None or np.max(np.abs(ik.q - q_prev)) > options.branch_jump_rad * step
         ):
@@ -451,6 +459,7 @@ def _track(
         q_knots[i] = qk
         q_prev = qk
         k_prev = k
+        branch_prev = getattr(ik, "branch", None)
     if knots.size == n:
         q = q_knots
     else:

@@ -38,9 +38,13 @@ class Fr5LineKinematics:
         """``T_base_co`` (N, 4, 4), m, of joint rows ``q`` (N, 6), rad."""
         return fk_flange_batch(self.model, q)
 
-    def ik_nearest(self, T_base_co: ArrayLike, q_ref: ArrayLike) -> IkResult:
-        """The in-limit IK solution of the flange pose ``T_base_co`` nearest ``q_ref`` (rad)."""
-        return ik_nearest(self.model, T_base_co, q_ref)
+    def ik_nearest(self, T_base_co: ArrayLike, q_ref: ArrayLike, *, branch: int | None = None) -> IkResult:
+        """The in-limit IK solution of the flange pose ``T_base_co`` nearest ``q_ref`` (rad).
+
+        ``branch`` (the previous sample's analytic branch) is tried first, which makes tracking a
+        continuous path several times cheaper.
+        """
+        return ik_nearest(self.model, T_base_co, q_ref, branch=branch)
 
 
 def fr5_joint_limits(

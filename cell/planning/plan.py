@@ -19,9 +19,10 @@ IK: every Cartesian target takes the in-limit solution nearest the previous wayp
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -43,7 +44,7 @@ from ..motion import (
 )
 from ..motion.fr5_line_kinematics import Fr5LineKinematics, fr5_joint_limits
 from ..pose import invert_transform
-from .grasp import GraspCandidate, check_grasp, grasp_candidates
+from .grasp import GraspCandidate, GraspCheck, check_grasp, grasp_candidates
 from .placement import (
     connector_pose,
     holder_gripper_point,
@@ -308,26 +309,35 @@ class Planner:
         travel = np.abs(ik1.q - q0) + np.abs(ik5.q - ik1.q)
         return float(np.max(travel / self.joint_limits.velocity))
 
-    def _cheapest_first(
+    def _checked_in_order(
         self,
-        candidates: Iterable[GraspCandidate],
+        target: PickTarget,
+        body: BodyEstimate,
+        profile: ProduceProfile,
         q0: NDArray[np.float64],
         p_g_star: NDArray[np.float64],
         R_taught_g: NDArray[np.float64],
-        n_base: NDArray[np.float64],
-    ) -> list[GraspCandidate]:
-        """Keep the candidate order, but within each symmetry group (the same grasp with the fingers
-        swapped) put the one with less joint travel to the grasp and on to the holder first: the
-        swap turns the wrist by pi at the grasp and decides the wrist turn at the holder."""
-        groups: dict[tuple[str, int], list[GraspCandidate]] = {}
-        for c in candidates:
-            groups.setdefault((c.mode, c.group), []).append(c)
-        out: list[GraspCandidate] = []
-        for members in groups.values():
-            if len(members) > 1:
-                members = sorted(members, key=lambda c: self._quick_cost(c, q0, p_g_star, R_taught_g, n_base))
-            out.extend(members)
-        return out
+        rejections: list[Rejection],
+    ) -> Iterator[tuple[GraspCandidate, GraspCheck]]:
+        """The candidates that pass the grasp checks, in the order they are tried.
+
+        The candidate order is kept, except that within a symmetry group (the same grasp with the
+        fingers swapped) the member with less joint travel to the grasp and on to the holder comes
+        first: the swap turns the wrist by pi at the grasp and decides the wrist turn at the
+        holder. Groups are checked lazily; rejected candidates are appended to ``rejections``.
+        """
+        candidates = grasp_candidates(target, body, profile, self.planning, self.stroke_m)
+        for _, members in itertools.groupby(candidates, key=lambda c: (c.mode, c.group)):
+            passing: list[tuple[GraspCandidate, GraspCheck]] = []
+            for c in members:
+                check = check_grasp(c, target, body, profile, self.planning, self.stroke_m)
+                if check.ok:
+                    passing.append((c, check))
+                else:
+                    rejections.append(Rejection(c.label, "grasp", str(check.reason), check.detail))
+            if len(passing) > 1:
+                passing.sort(key=lambda cc: self._quick_cost(cc[0], q0, p_g_star, R_taught_g, target.n_base))
+            yield from passing
 
     # -- planning ----------------------------------------------------------------------------
 
@@ -370,12 +380,9 @@ class Planner:
         T_t = target_frame(target.c_base, target.n_base, profile.root_offset_m)
 
         rejections: list[Rejection] = []
-        candidates = grasp_candidates(target, body, profile, self.planning, self.stroke_m)
-        for candidate in self._cheapest_first(candidates, q0, p_g_star, R_taught_g, target.n_base):
-            check = check_grasp(candidate, target, body, profile, self.planning, self.stroke_m)
-            if not check.ok:
-                rejections.append(Rejection(candidate.label, "grasp", str(check.reason), check.detail))
-                continue
+        for candidate, check in self._checked_in_order(
+            target, body, profile, q0, p_g_star, R_taught_g, rejections
+        ):
             try:
                 plan = self._plan_candidate(
                     candidate,
