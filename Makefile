@@ -6,7 +6,9 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 CONFIG ?= config/cell.yaml
 
-.PHONY: run test bench lint venv clean
+FR5_CONFIG ?= config/cell-fr5-emulator.yaml
+
+.PHONY: run run-fr5 test bench lint venv clean
 
 venv: $(STAMP)
 
@@ -20,11 +22,22 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	@$(BIN)/rog-cell serve --config $(CONFIG)
 
+# The same cell through the real Fairino wire protocol: the FR5 controller emulator on loopback
+# beside the service (stopped again when the service exits).
+run-fr5: $(STAMP)
+	@$(BIN)/rog-cell emulator --config $(FR5_CONFIG) & emu=$$!; \
+	trap "kill $$emu 2>/dev/null" EXIT INT TERM; sleep 2; \
+	$(BIN)/rog-cell serve --config $(FR5_CONFIG)
+
 test: $(STAMP)
 	@$(BIN)/python -m pytest
 
 bench: $(STAMP)
 	@$(BIN)/python bench/kinematics.py
+	@$(BIN)/python bench/perception.py
+	@$(BIN)/python bench/cell.py
+	@$(BIN)/python bench/api.py
+	@$(BIN)/python bench/fr5_driver.py
 
 lint: $(STAMP)
 	@$(BIN)/ruff check .

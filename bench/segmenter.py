@@ -56,7 +56,20 @@ def main() -> int:
     input_ms = _median_ms(lambda: make_input(rgb, depth, seg.input_size), runs)
     segment_ms = _median_ms(lambda: seg.segment(rgb, depth), runs)
 
-    report = evaluate_segmenter(seg, heldout_seeds(n_scenes))
+    seeds = heldout_seeds(n_scenes)
+    frames = [render_scene(s) for s in seeds]
+    report = evaluate_segmenter(seg, frames=frames)
+    groups = {
+        "single": [f for f in frames if f.truth is not None and len(f.truth.produce) == 1],
+        "cluttered": [f for f in frames if f.truth is not None and len(f.truth.produce) > 1],
+    }
+    for name, group in groups.items():
+        if group:
+            r = evaluate_segmenter(seg, frames=group)
+            print(
+                f"{name:9s} {r.n_frames:3d} scenes: body IoU {r.body_iou:.4f}  root IoU {r.root_iou:.4f}  "
+                f"instance body IoU {r.instance_body_iou:.4f}"
+            )
     w, h = seg.input_size
     result = {
         "params": count_parameters(seg._net),
@@ -67,6 +80,7 @@ def main() -> int:
         "input_ms": round(input_ms, 2),
         "segment_ms": round(segment_ms, 2),
         **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in report.to_json().items()},
+        "seeds": [seeds[0], seeds[-1]],
     }
     print(
         f"network {w}x{h}: {net_ms:.2f} ms   input prep: {input_ms:.2f} ms   "

@@ -49,6 +49,7 @@ __all__ = [
     "AuthConfig",
     "DatabaseConfig",
     "ManualMotionConfig",
+    "CalibrationConfig",
     "CellConfig",
     "default_config_path",
     "load_config",
@@ -234,6 +235,12 @@ class CameraSimConfig(_Strict):
     rgb_noise_std: Annotated[float, Field(ge=0.0, le=50.0)] = 2.0
     """Gaussian colour sensor noise, in 8-bit grey levels."""
     seed: int = 0
+    true_T_co_ca: PoseConfig | None = PoseConfig(position_m=(0.003, -0.078, 0.062), rpy_deg=(0.6, -0.7, 0.5))
+    """Where the simulated camera really sits on the flange (camera optical frame in ``co``); the
+    renderer uses it, while perception uses the believed ``kinematics.T_co_ca`` (or the accepted
+    hand-eye calibration). The default is 3-4 mm and about 1° off the default
+    ``kinematics.T_co_ca``, so calibration visibly corrects it; ``None`` = exactly the configured
+    ``kinematics.T_co_ca``."""
 
 
 class CameraD405Config(_Strict):
@@ -477,6 +484,56 @@ class AuthConfig(_Strict):
         return bool(self.mes_tokens or self.operator_tokens or self.viewer_tokens)
 
 
+class CalibrationConfig(_Strict):
+    """Eye-in-hand (camera on the flange) calibration with a ChArUco board: acceptance limits,
+    sample checks and the automatic pose generation around the board."""
+
+    min_corners: Annotated[int, Field(ge=4, le=1000)] = 12
+    """Fewest ChArUco corners a sample needs."""
+    max_sample_reprojection_px: Annotated[float, Field(gt=0.0, le=20.0)] = 1.0
+    """Largest RMS reprojection error of a sample's board pose, px."""
+    min_samples: Annotated[int, Field(ge=3, le=200)] = 6
+    """Fewest samples a solve needs."""
+    max_samples: Annotated[int, Field(ge=3, le=500)] = 60
+    """Most samples a session holds."""
+    min_rotation_deg: Annotated[float, Field(gt=0.0, le=90.0)] = 5.0
+    """A solve needs relative flange rotations of at least this much (pure translations are
+    degenerate: they say nothing of the camera's rotation on the flange)."""
+    min_axis_spread: Annotated[float, Field(gt=0.0, le=1.0)] = 0.15
+    """Second/first singular value of the relative rotation axes (weighted by angle) below which
+    all rotations count as being about one axis (degenerate: the translation along it is lost)."""
+    max_rotation_residual_deg: Annotated[float, Field(gt=0.0, le=10.0)] = 0.25
+    """Largest RMS spread of the board's orientation in ``base`` across samples for an accept, °."""
+    max_translation_residual_m: Annotated[float, Field(gt=0.0, le=0.05)] = 0.0015
+    """Largest RMS spread of the board's centre in ``base`` across samples for an accept, m."""
+    outlier_threshold: Annotated[float, Field(gt=1.0, le=50.0)] = 3.5
+    """A sample is flagged when its residual exceeds this many robust standard deviations (MAD)."""
+    outlier_floor_deg: Annotated[float, Field(ge=0.0, le=5.0)] = 0.05
+    """Rotation residuals below this never flag a sample, °."""
+    outlier_floor_m: Annotated[float, Field(ge=0.0, le=0.01)] = 0.0004
+    """Translation residuals below this never flag a sample, m."""
+    auto_pose_count: Annotated[int, Field(ge=3, le=100)] = 14
+    """Poses generated around the board by the automatic mode (plus one verification pose)."""
+    auto_distance_range_m: tuple[Finite, Finite] = (0.22, 0.38)
+    """Camera-to-board-centre distances the automatic poses span, m."""
+    auto_tilt_range_deg: tuple[Finite, Finite] = (15.0, 30.0)
+    """Tilts of the automatic poses from looking straight at the board, °."""
+    auto_speed_pct: Annotated[float, Field(gt=0.0, le=100.0)] = 20.0
+    """Speed of the automatic moves (manual-motion speed, capped by ``manual_motion.max_speed_pct``)."""
+    table_clearance_m: Annotated[float, Field(ge=0.0, le=0.3)] = 0.05
+    """Flange, camera and TCP stay at least this far above the table along automatic moves, m."""
+    sim_board_center_m: tuple[Finite, Finite] = (0.42, 0.17)
+    """Simulation: where on the table (x, y in ``base``) the board lies during a session (beside
+    the produce), m."""
+
+    @field_validator("auto_distance_range_m", "auto_tilt_range_deg")
+    @classmethod
+    def _ordered(cls, value: tuple[float, float]) -> tuple[float, float]:
+        if not 0.0 <= value[0] <= value[1]:
+            raise ValueError("range must be (low, high) with 0 <= low <= high")
+        return value
+
+
 class DatabaseConfig(_Strict):
     """SQLite (WAL) persistence of jobs, picks, events, holders and calibration."""
 
@@ -502,6 +559,27 @@ class ManualMotionConfig(_Strict):
     """Device-time limit of one manual motion, s."""
 
 
+class ViewerConfig(_Strict):
+    """The Viser 3-D scene (``web/scene.py``): its own loopback port, proxied at ``/viser/``."""
+
+    enabled: bool = True
+    """Start the 3-D scene with the service."""
+    host: str = "127.0.0.1"
+    """Bind address of the Viser server (loopback: browsers reach it through ``/viser/``)."""
+    port: Annotated[int, Field(ge=0, le=65535)] = 0
+    """Viser port; 0 picks a free one (read back after start)."""
+    robot_rate_hz: Annotated[float, Field(gt=0.0, le=30.0)] = 15.0
+    """Rate of robot joint and gripper updates in the scene, Hz."""
+    cloud_rate_hz: Annotated[float, Field(gt=0.0, le=10.0)] = 2.0
+    """Most cloud, perception and plan updates per second (only the latest frame is drawn), Hz."""
+    max_cloud_points: Annotated[int, Field(ge=100, le=200_000)] = 20_000
+    """The captured cloud is subsampled to at most this many points for the browser."""
+    path_rate_hz: Annotated[float, Field(gt=0.0, le=250.0)] = 25.0
+    """Sampling rate of the planned joint path drawn as the TCP polyline, Hz of trajectory time."""
+    show_truth_normal: bool = True
+    """In simulation, draw the ground-truth root normal beside the estimate."""
+
+
 class CellConfig(_Strict):
     """The whole cell: drivers, kinematics, motion, perception and the service."""
 
@@ -517,6 +595,8 @@ class CellConfig(_Strict):
     auth: AuthConfig = AuthConfig()
     database: DatabaseConfig = DatabaseConfig()
     manual_motion: ManualMotionConfig = ManualMotionConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
+    viewer: ViewerConfig = ViewerConfig()
     source: str = Field(default="<defaults>", exclude=True)
     """Where this config came from (file path); set by :func:`load_config`."""
     base_dir: str = Field(default="", exclude=True)

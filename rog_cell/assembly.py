@@ -1,10 +1,15 @@
 """Assembling a cell from its configuration: the one place that picks drivers and wires them.
 
-:func:`build_sim_cell` builds the complete simulated cell — simulated FR5, gripper and D405 on a
-shared :class:`~rog_cell.cell.sim.clock.SimClock`, and a :class:`~rog_cell.cell.sim.world.SimWorld`
-that knows the ground truth and scores every placement — around the real
-:class:`~rog_cell.cell.controller.CellController`. The service and the ``demo`` command both use
-it. (The FR5-over-the-wire drivers come with the hardware issue and plug in here.)
+:func:`build_sim_cell` builds a cell around the real
+:class:`~rog_cell.cell.controller.CellController` with a :class:`~rog_cell.cell.sim.world.SimWorld`
+that knows the ground truth and scores every placement. Each device follows its config ``kind``:
+
+* ``robot: sim`` — the simulated FR5 on the shared :class:`~rog_cell.cell.sim.clock.SimClock`;
+  ``robot: fr5`` — the Fairino wire-protocol driver (:func:`rog_cell.drivers.factory.make_robot`),
+  e.g. against ``rog-cell emulator``; the world then follows that robot's reported joints;
+* ``gripper`` and ``camera``: ``sim`` (the simulated Jodell and D405 that see the world).
+
+The service and the ``demo`` command both use it.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rog_cell.cell.config import CellConfig, RobotSimConfig
+from rog_cell.cell.config import CellConfig, GripperSimConfig, RobotSimConfig
 from rog_cell.cell.controller import CellController
 from rog_cell.cell.errors import ConfigError
 from rog_cell.cell.events import EventBus
@@ -91,7 +96,8 @@ class SimCell:
     planner: Planner
     clock: SimClock
     world: SimWorld
-    robot: SimRobot
+    robot: Any
+    """The arm driver: :class:`SimRobot`, or the FR5 wire driver (``robot.kind: fr5``)."""
     gripper: SimGripper
     camera: SimD405
     segmenter: Segmenter | None
@@ -163,7 +169,7 @@ def build_sim_cell(
     disturbance: Disturbance | None = None,
     restock: bool = False,
 ) -> SimCell:
-    """Build the simulated cell described by ``config`` (every driver kind must be ``sim``).
+    """Build the cell described by ``config`` around a simulated world (see the module docstring).
 
     Args:
         scene: the table's first scene (default: a seeded one from ``scene_spec``).
@@ -171,24 +177,29 @@ def build_sim_cell(
             simulated service never starves; off, an empty table suspends the cell (starved).
 
     Raises:
-        ConfigError: a driver kind other than ``sim``, or an unreachable observation pose.
+        ConfigError: a gripper or camera kind other than ``sim`` (the world must see them), or an
+            unreachable observation pose.
     """
-    for section, kind in config.drivers().items():
+    for section in ("gripper", "camera"):
+        kind = config.drivers()[section]
         if kind != "sim":
-            raise ConfigError(config.source, f"{section}.kind", f"'{kind}' drivers are not available yet")
-    assert isinstance(config.robot, RobotSimConfig)
+            raise ConfigError(
+                config.source, f"{section}.kind", f"the simulated world needs a 'sim' {section}, got '{kind}'"
+            )
     model = load_fr5_model(config)
     gripper_cfg = config.gripper
+    assert isinstance(gripper_cfg, GripperSimConfig)
     planner = Planner(model, config, stroke_m=gripper_cfg.stroke_m)
-    clock = SimClock(config.robot.time_scale)
+    clock = SimClock(config.robot.time_scale if isinstance(config.robot, RobotSimConfig) else 1.0)
 
     holders = {hid: h.flange_pose.matrix() for hid, h in config.planning.holders.items()}
     sites = {
         hid: HolderSite(holder_gripper_point(holders[hid], model.T_co_g), h.radius_m)
         for hid, h in config.planning.holders.items()
     }
-    q0 = np.asarray(config.robot.initial_joints_rad or config.motion.home_joints_rad, dtype=np.float64)
-    robot_box: dict[str, SimRobot] = {}
+    initial = config.robot.initial_joints_rad if isinstance(config.robot, RobotSimConfig) else None
+    q0 = np.asarray(initial or config.motion.home_joints_rad, dtype=np.float64)
+    robot_box: dict[str, Any] = {}
 
     def tcp_pose() -> NDArray[np.float64]:
         return fk_flange(model, robot_box["robot"].state().q) @ model.T_co_g
@@ -205,7 +216,12 @@ def build_sim_cell(
         if restock
         else None,
     )
-    robot = SimRobot(config.robot, clock, planner.joint_limits, q0)
+    if isinstance(config.robot, RobotSimConfig):
+        robot: Any = SimRobot(config.robot, clock, planner.joint_limits, q0)
+    else:
+        from rog_cell.drivers.factory import make_robot
+
+        robot = make_robot(config, model)
     robot_box["robot"] = robot
     gripper = SimGripper(gripper_cfg, clock, world.contact_width, on_change=world.on_gripper)
 

@@ -2,12 +2,14 @@
 
 Everything the service holds is built inside :func:`create_app` (no import-time singletons), so
 each test gets its own app and cell. The lifespan opens the :class:`~.service.CellService`
-(database, recovery, the simulated cell, streams) and closes it on shutdown — the controller stops
-the robot first.
+(database, recovery, the simulated cell, streams), then the 3-D scene (``web/scene.py``, when
+``viewer.enabled``), and closes them in reverse on shutdown — the controller stops the robot first.
+The operator dashboard is served at ``/`` and the scene through this port at ``/viser/``.
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -15,14 +17,18 @@ from fastapi import FastAPI
 
 from rog_cell import __version__
 from rog_cell.cell.config import CellConfig
+from rog_cell.web.dashboard import mount_dashboard
+from rog_cell.web.scene import ScenePublisher
 
 from .problems import PROBLEM_RESPONSES, BodySizeLimit, install_problem_handlers
-from .routes import cell, events, health, holders, jobs, robot, ws
+from .routes import cell, events, health, holders, jobs, robot, viser_proxy, ws
 from .service import CellService
 
 __all__ = ["create_app", "API_PREFIX"]
 
 API_PREFIX = "/api/v1"
+
+log = logging.getLogger("rog_cell.server")
 
 
 def create_app(config: CellConfig) -> FastAPI:
@@ -32,11 +38,26 @@ def create_app(config: CellConfig) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         service = await CellService.open(config)
         app.state.service = service
+        scene: ScenePublisher | None = None
         try:
+            if config.viewer.enabled:
+                scene = ScenePublisher(service, config.viewer)
+                try:
+                    await scene.start()
+                except OSError as exc:  # the cell serves on without its viewer
+                    log.error("scene: could not start the 3-D scene: %s", exc)
+                    await scene.close()
+                    scene = None
+            app.state.scene = scene
             yield
         finally:
+            app.state.scene = None
             app.state.service = None
-            await service.close()
+            try:
+                if scene is not None:
+                    await scene.close()
+            finally:
+                await service.close()
 
     app = FastAPI(
         title="ROG-Cell",
@@ -58,6 +79,7 @@ def create_app(config: CellConfig) -> FastAPI:
     )
     app.state.config = config
     app.state.service = None
+    app.state.scene = None
     install_problem_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=config.server.max_body_bytes)
     app.include_router(health.router, prefix=API_PREFIX)
@@ -68,7 +90,10 @@ def create_app(config: CellConfig) -> FastAPI:
         robot.router,
         events.router,
         events.metrics_router,
+        viser_proxy.api_router,
     ):
         app.include_router(router, prefix=API_PREFIX)
     app.include_router(ws.router, prefix=API_PREFIX)
+    app.include_router(viser_proxy.router)
+    mount_dashboard(app)
     return app

@@ -650,3 +650,31 @@ class TestLineInvalidInput:
             LineOptions(rate_hz=0.0)
         with pytest.raises(MotionInputError, match="branch_jump"):
             LineOptions(branch_jump_rad=-1.0)
+
+
+class TestRuckigBoundaryInputs:
+    """ruckig 0.19.4's step-1 solver rejects some inputs lying exactly on a profile boundary; the
+    wrapper nudges the jerk limit off the boundary and retries."""
+
+    def test_joint_motion_after_a_unit_round_trip(self, fr5_limits: JointLimits) -> None:
+        q_start = [
+            0.40000000000000013,
+            -1.2707999999999997,
+            1.2707999999999997,
+            -1.3708,
+            -1.3708,
+            0.30000000000000004,
+        ]
+        traj = plan_joint_motion(q_start, MotionConfig().home_joints_rad, fr5_limits)
+        assert traj.duration > 0.0
+        np.testing.assert_allclose(traj.at_time(traj.duration).q, MotionConfig().home_joints_rad, atol=1e-9)
+
+    def test_two_dof_path_profile_on_the_acceleration_boundary(self) -> None:
+        seg = calculate(
+            BoundaryState(np.zeros(2)),
+            BoundaryState(np.array([0.08000000000000013, 0.0])),
+            max_velocity=[1.0, 1.57],
+            max_acceleration=[4.0, 6.0],
+            max_jerk=[40.0, 60.0],
+        )
+        assert seg.duration == pytest.approx(0.4, rel=0.02)

@@ -27,7 +27,6 @@ Frames: every pose is ``T_base_*`` (4, 4), metres; joints rad, j1..j6.
 
 from __future__ import annotations
 
-import dataclasses
 import inspect
 import math
 from dataclasses import dataclass, replace
@@ -38,7 +37,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from ..pose import PoseError, invert_transform, validate_transform
-from .errors import MotionError, MotionInputError, PositionLimitError, TrajectoryGenerationError
+from .errors import MotionError, MotionInputError, PositionLimitError
 from .joint_motion import plan_joint_motion
 from .joint_trajectory import JointTrajectory, SampledTrajectory, sample_times
 from .limits import NUM_JOINTS, CartesianLimits, JointLimits, as_joint_vector
@@ -290,23 +289,6 @@ def _limit_failure(limit: tuple[int, float], time_s: float, why: str) -> LineChe
 
 
 def _profile(geometry: _LineGeometry, limits: CartesianLimits) -> RuckigSegment:
-    """The time-optimal 2-DoF ``(s, a)`` profile.
-
-    ruckig 0.19.4's step-1 solver rejects inputs that sit exactly on a profile boundary (e.g. a
-    0.08 m line at 1 m/s, 4 m/s², 40 m/s³ just reaches the acceleration limit): such a profile is
-    retried once with the jerk limits 1 % lower, which moves it off the boundary. (Time-scaling all
-    limits would not help: it keeps the boundary.)
-    """
-    try:
-        return _calculate_profile(geometry, limits)
-    except TrajectoryGenerationError:
-        nudged = dataclasses.replace(
-            limits, linear_jerk=0.99 * limits.linear_jerk, angular_jerk=0.99 * limits.angular_jerk
-        )
-        return _calculate_profile(geometry, nudged)
-
-
-def _calculate_profile(geometry: _LineGeometry, limits: CartesianLimits) -> RuckigSegment:
     return calculate(
         BoundaryState(np.zeros(2)),
         BoundaryState(np.array([geometry.length_m, geometry.angle_rad])),

@@ -211,6 +211,9 @@ def _limit_vector(value: ArrayLike, what: str, n: int) -> NDArray[np.float64]:
     return arr
 
 
+_BOUNDARY_NUDGE = 0.99
+
+
 def calculate(
     start: BoundaryState,
     target: BoundaryState,
@@ -274,7 +277,15 @@ def calculate(
     try:
         result = otg.calculate(inp, trajectory)
     except RuckigError as exc:
-        raise TrajectoryGenerationError("RuckigError", str(exc).strip().splitlines()[0]) from None
+        # ruckig 0.19.4's step-1 solver rejects some inputs that sit exactly on a profile
+        # boundary (e.g. a DoF whose distance just reaches its acceleration limit, or joints that
+        # made a deg↔rad round trip). Moving the jerk limits 1 % off the boundary solves them;
+        # time-scaling all limits would not (it keeps the boundary).
+        inp.max_jerk = (j_max * _BOUNDARY_NUDGE).tolist()
+        try:
+            result = otg.calculate(inp, trajectory)
+        except RuckigError:
+            raise TrajectoryGenerationError("RuckigError", str(exc).strip().splitlines()[0]) from None
     if result == Result.ErrorInvalidInput:
         raise MotionInputError("ruckig refused the input (ErrorInvalidInput)")
     if result != Result.Working:

@@ -41,12 +41,16 @@ flying pixels, holes on glossy/untextured skin, range limits).
 Ground truth of the root: the onion root plate centre and plate normal; for a tomato the
 area-weighted centroid of the calyx region on the surface and the ellipsoid axis (+z_obj).
 
+An optional ``Scene.board`` (:class:`BoardPlane`, :mod:`.board`) is a printed planar target
+(e.g. a ChArUco board) seen like the table (instance id 0, part ``Part.BOARD``).
+
 The simulated camera driver that renders on ``capture()`` is
 :class:`rog_cell.drivers.camera.sim.SimD405`.
 """
 
 from __future__ import annotations
 
+from .board import BoardPlane, board_albedo, board_hits
 from .noise import DepthArtefacts, d405_depth, occlusion_shadow_mask
 from .raycast import GeometryBuffers, Part, pixel_rays, raycast
 from .render import RenderResult, depth_to_raw, frame_truth, render, render_detailed
@@ -76,6 +80,7 @@ from .viewpoint import look_at_pose, view_pose
 __all__ = [
     "ROOT_AXIS_OBJ",
     "Appearance",
+    "BoardPlane",
     "CalyxRoot",
     "DepthArtefacts",
     "Ellipsoid",
@@ -91,6 +96,8 @@ __all__ = [
     "ShadedImage",
     "Table",
     "Texture",
+    "board_albedo",
+    "board_hits",
     "d405_depth",
     "depth_to_raw",
     "frame_truth",

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..rgbd import Intrinsics
+from .board import board_hits
 from .scene import CalyxRoot, PlateRoot, Produce, Scene
 
 __all__ = ["Part", "GeometryBuffers", "pixel_rays", "raycast", "produce_pixel_box"]
@@ -31,6 +32,7 @@ class Part:
     SKIN: Final = 2
     ROOT: Final = 3
     NECK: Final = 4
+    BOARD: Final = 5
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,7 +44,8 @@ class GeometryBuffers:
         instance: 0 = table or nothing, ``i + 1`` = ``scene.produce[i]`` (int16).
         root: ``i + 1`` where the visible surface is the root region of produce ``i``, else 0 (int16).
         part: :class:`Part` code (uint8).
-        p_local: hit point (m) in the produce's ``obj`` frame, or in ``base`` on the table.
+        p_local: hit point (m) in the produce's ``obj`` frame, in ``base`` on the table, in the
+            ``board`` frame on a board (:class:`~.board.BoardPlane`).
         n_base: unit surface normal in ``base`` (zero where nothing is hit).
         d_base: ray direction in ``base`` (unit z in ``ca``, not unit length).
         o_base: camera origin in ``base`` (3,).
@@ -203,6 +206,17 @@ def raycast(scene: Scene, T_base_ca: NDArray[np.float64], intrinsics: Intrinsics
     n_base[..., 2] = np.where(table_hit, 1.0 if o_base[2] >= h else -1.0, 0.0)
     instance = np.zeros((H, W), dtype=np.int16)
     root = np.zeros((H, W), dtype=np.int16)
+
+    # An optional printed board (seen from its printed side only), nearer than the table.
+    board = scene.board
+    if board is not None:
+        t_board, p_board = board_hits(board, o_base, d_base)
+        on_board = t_board < depth
+        if np.any(on_board):
+            depth[on_board] = t_board[on_board]
+            part[on_board] = Part.BOARD
+            p_local[on_board] = p_board[on_board]
+            n_base[on_board] = -board.T_base_board[:3, 2]
 
     boxes: list[tuple[int, int, int, int] | None] = []
     for idx, p in enumerate(scene.produce, start=1):

@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import CellError
 from ..pose import make_transform, rot_z
 from ..rgbd import ProduceKind
+from .board import BoardPlane
 
 __all__ = [
     "ROOT_AXIS_OBJ",
@@ -398,12 +399,17 @@ class Lighting:
 
 @dataclass(frozen=True, slots=True)
 class Scene:
-    """A table scene: table, light and produce (instance id ``i + 1`` for ``produce[i]``)."""
+    """A table scene: table, light and produce (instance id ``i + 1`` for ``produce[i]``).
+
+    ``board`` is an optional printed board (a calibration target) lying in the scene; it is seen
+    by the camera like the table (instance id 0) and is never touched by the gripper.
+    """
 
     table: Table
     lighting: Lighting
     produce: tuple[Produce, ...]
     seed: int | None = None
+    board: BoardPlane | None = None
 
 
 # -------------------------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..rgbd import Intrinsics
+from .board import board_albedo
 from .raycast import GeometryBuffers, Part
 from .scene import CalyxRoot, PlateRoot, Produce, Scene, Table
 
@@ -214,6 +215,14 @@ def shade(
     else:
         rgb = np.empty((H, W, 3), dtype=np.float32)
         rgb[:] = _BACKGROUND_RGB.astype(np.float32)
+
+    # A printed board: matte, anti-aliased texture, Lambert + ambient (no cast shadows on it).
+    on_board = g.part == Part.BOARD
+    if scene.board is not None and np.any(on_board):
+        alb = board_albedo(scene.board, T_base_ca, intrinsics, on_board)
+        n_board = -scene.board.T_base_board[:3, 2]
+        gain = lit.ambient + lit.intensity * max(float(n_board @ L), 0.0)
+        rgb[on_board] = (alb * np.float32(gain))[:, None] * lit.rgb.astype(np.float32)
 
     for idx, p in enumerate(scene.produce, start=1):
         box = g.boxes[idx - 1] if idx - 1 < len(g.boxes) else (0, H, 0, W)
