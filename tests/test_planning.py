@@ -219,3 +219,16 @@ def test_unreachable_holder_is_a_typed_failure(planner: Planner) -> None:
     result = planner.plan_pick(sphere_target((0.42, 0.0, 0.022), 0.022, 50.0), "far", far)
     assert isinstance(result, PlanFailure)
     assert {r.stage for r in result.rejections} & {"placement", "ik"}
+
+
+def test_along_normal_mode_aligns_the_gripper_with_the_target_frame() -> None:
+    """``along_normal`` is the paper's literal F_g = F_t."""
+    planning = CFG.planning.model_copy(update={"grasp_mode": "along_normal"})
+    target = sphere_target((0.42, 0.0, 0.022), 0.022, 80.0)
+    body = fit_body(target.body_points_base)
+    profile = CFG.planning.profiles["tomato"]
+    candidates = list(grasp_candidates(target, body, profile, planning, 0.05))
+    assert len(candidates) == 1 and candidates[0].mode == "along_normal"
+    np.testing.assert_allclose(
+        candidates[0].T_base_g, target_frame(target.c_base, target.n_base, profile.root_offset_m)
+    )

@@ -161,3 +161,29 @@ def test_gripper_fault_refuses_moves() -> None:
             await gripper.open(width_m=0.2)
 
     asyncio.run(scenario())
+
+
+def test_stop_takes_effect_within_one_control_period() -> None:
+    """Stopped while still accelerating, the arm's speed never rises again after one period."""
+
+    async def scenario() -> None:
+        states: list[RobotState] = []
+        robot = make_robot(time_scale=1.0, states=states)
+        await robot.start()
+        traj = plan_joint_motion(HOME, GOAL, limits())
+        run = asyncio.create_task(robot.execute(traj, timeout_s=30))
+        await asyncio.sleep(0.08)  # inside the acceleration phase of a ~1 s move
+        t_stop = robot.state().time_s
+        await robot.stop()
+        await run
+        await robot.close()
+        period = 1.0 / 125.0
+        after = [s for s in states if s.time_s > t_stop + period]
+        speeds = [float(np.linalg.norm(s.qd)) for s in after]
+        assert speeds and speeds[-1] == 0.0
+        assert all(b <= a + 1e-9 for a, b in zip(speeds, speeds[1:], strict=False))
+        # Had it kept following the plan, the speed would still be rising there.
+        planned = float(np.linalg.norm(traj.at_time(t_stop - states[0].time_s + 2 * period).qd))
+        assert planned > float(np.linalg.norm(traj.at_time(t_stop - states[0].time_s).qd))
+
+    asyncio.run(scenario())
