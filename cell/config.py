@@ -335,6 +335,9 @@ class PerceptionConfig(_Strict):
     min_root_points: Annotated[int, Field(ge=3)] = 50
     depth_min_m: Annotated[float, Field(ge=0.0)] = 0.07
     depth_max_m: Annotated[float, Field(gt=0.0)] = 0.6
+    body_prior_sigma_deg: Annotated[float, Field(ge=0.0, le=45.0)] = 1.0
+    """``robust`` only: fuse the root-plane normal with the body-centre → root direction, this
+    uncertain (degrees); 0 turns it off. Chosen on held-out renders (bench/perception.py)."""
     root_erode_px: Annotated[int, Field(ge=0, le=5)] = 0
     """Erode root masks by this many pixels before back-projection (0 = off; reference §4)."""
     root_erode_min_px: Annotated[int, Field(ge=0)] = 400

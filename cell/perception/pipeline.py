@@ -19,6 +19,7 @@ Expected outcomes are values: :attr:`PerceptionResult.status` is one of ``ok``, 
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Final, Literal
@@ -30,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..config import PerceptionConfig
 from ..pose import validate_transform
 from ..rgbd import ProduceKind, RgbdFrame
+from .body_prior import BodyFitError, fit_body, fuse_root_normal, plane_normal_variance
 from .geometry import PerceptionInputError, backproject_mask, rotate_vectors, transform_points
 from .plane_fit import ESTIMATORS, Estimator, PlaneFit, RobustParams, TooFewPoints, fit_plane, orient_outward
 from .segmentation import Instance, Segmenter
@@ -396,6 +398,21 @@ def perceive(
     assert isinstance(fit, PlaneFit)
     n_ca = orient_outward(fit.normal, fit.centroid, b_ca)
     c_ca = fit.centroid
+    prior_weight = 0.0
+    if est == "robust" and cfg.body_prior_sigma_deg > 0.0 and body_pts.n_points >= 10:
+        # The paper's plane normal, steadied by the body's shape (see body_prior).
+        try:
+            body_fit = fit_body(body_pts.points_ca)
+        except BodyFitError:
+            body_fit = None
+        if body_fit is not None:
+            used = root_pts.points_ca[fit.inliers]
+            var_plane = plane_normal_variance(used, c_ca, n_ca, float(fit.singular_values[1]))
+            # Seen obliquely, only part of the root is visible and its centroid slides toward the
+            # camera: the prior is trusted less the further the root faces away from the view.
+            cos_view = max(float(-n_ca @ c_ca) / float(np.linalg.norm(c_ca)), 0.3)
+            sigma_prior = math.radians(cfg.body_prior_sigma_deg) / (cos_view * cos_view)
+            n_ca, prior_weight = fuse_root_normal(n_ca, var_plane, c_ca, body_fit.center_base, sigma_prior)
     c_base = n_base = None
     if T is not None:
         c_base = transform_points(T, c_ca)
@@ -410,7 +427,8 @@ def perceive(
     )
     return PerceptionResult(
         status="ok",
-        reason=f"root of {body.produce or 'produce'} fitted with {fit.n_points} points ({est})",
+        reason=f"root of {body.produce or 'produce'} fitted with {fit.n_points} points ({est})"
+        + (f", body prior weight {prior_weight:.2f}" if prior_weight > 0.0 else ""),
         centroid_ca=c_ca,
         normal_ca=n_ca,
         centroid_base=c_base,

@@ -18,6 +18,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import CellError
+from ..perception.body_prior import BodyEstimate, BodyFitError
+from ..perception.body_prior import fit_body as _fit_sphere
 from ..rgbd import ProduceKind
 
 __all__ = ["PlanningError", "PickTarget", "BodyEstimate", "fit_body", "target_frame", "frame_from_z"]
@@ -27,40 +29,16 @@ class PlanningError(CellError, ValueError):
     """Malformed planning input (non-finite vectors, too few body points)."""
 
 
-@dataclass(frozen=True, slots=True)
-class BodyEstimate:
-    """Sphere fit to the visible body points: centre (3,) in ``base`` and radius, m."""
-
-    center_base: NDArray[np.float64]
-    radius_m: float
-    rms_m: float
-
-
 def fit_body(points_base: ArrayLike) -> BodyEstimate:
-    """Least-squares sphere through the body points (algebraic fit, then the geometric radius).
-
-    Solves ``|p|² = 2 p·o + (r² − |o|²)`` for the centre ``o`` in the least-squares sense.
+    """Sphere fit to the body points in ``base`` (see :func:`rog_cell.cell.perception.body_prior.fit_body`).
 
     Raises:
-        PlanningError: fewer than 10 finite points, or a degenerate (planar) set.
+        PlanningError: too few or degenerate points.
     """
-    P = np.asarray(points_base, dtype=np.float64).reshape(-1, 3)
-    P = P[np.all(np.isfinite(P), axis=1)]
-    if P.shape[0] < 10:
-        raise PlanningError(f"body fit needs at least 10 points, got {P.shape[0]}")
-    mean = P.mean(axis=0)
-    Q = P - mean
-    A = np.hstack([2.0 * Q, np.ones((Q.shape[0], 1))])
-    b = np.einsum("ij,ij->i", Q, Q)
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
-    center = mean + sol[:3]
-    dist = np.linalg.norm(P - center, axis=1)
-    radius = float(dist.mean())
-    if not np.isfinite(radius) or radius <= 0.0 or radius > 1.0:
-        raise PlanningError("body points are degenerate (no sphere fits them)")
-    return BodyEstimate(
-        center_base=center, radius_m=radius, rms_m=float(np.sqrt(np.mean((dist - radius) ** 2)))
-    )
+    try:
+        return _fit_sphere(points_base)
+    except BodyFitError as exc:
+        raise PlanningError(str(exc)) from None
 
 
 def frame_from_z(z: ArrayLike, x_hint: ArrayLike) -> NDArray[np.float64]:

@@ -1,0 +1,105 @@
+"""The body's shape as a prior on the root direction.
+
+Tomatoes and onions are close to spheres, and their root sits on the axis through the body's
+centre. A least-squares sphere through the visible body points gives that centre with the whole
+body's points behind it; the direction from it to the root centroid is an estimate of the root
+normal that does not depend on the root patch's few, noisy points. :func:`fuse_root_normal`
+combines it with the root-plane normal by inverse variance: the plane's variance comes from its
+own residuals and extent (``σ_r² / (N λ_mid)``), the prior's is configured
+(``perception.body_prior_sigma_deg``). Far, small or noisy root patches lean on the body; large,
+clean ones on the plane.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import CellError
+
+__all__ = ["BodyEstimate", "BodyFitError", "fit_body", "plane_normal_variance", "fuse_root_normal"]
+
+
+class BodyFitError(CellError, ValueError):
+    """Too few or degenerate body points for a sphere fit."""
+
+
+@dataclass(frozen=True, slots=True)
+class BodyEstimate:
+    """Sphere fit to the visible body points: centre (3,) and radius, m (frame of the points)."""
+
+    center_base: NDArray[np.float64]
+    radius_m: float
+    rms_m: float
+
+
+def fit_body(points: ArrayLike) -> BodyEstimate:
+    """Least-squares sphere through the body points (algebraic fit, then the geometric radius).
+
+    Solves ``|p|² = 2 p·o + (r² − |o|²)`` for the centre ``o`` in the least-squares sense. The
+    field is named ``center_base`` as the planner uses base-frame points; it is in whatever frame
+    the points are.
+
+    Raises:
+        BodyFitError: fewer than 10 finite points, or a degenerate (planar) set.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    if P.shape[0] < 10:
+        raise BodyFitError(f"body fit needs at least 10 points, got {P.shape[0]}")
+    mean = P.mean(axis=0)
+    Q = P - mean
+    A = np.hstack([2.0 * Q, np.ones((Q.shape[0], 1))])
+    b = np.einsum("ij,ij->i", Q, Q)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    center = mean + sol[:3]
+    dist = np.linalg.norm(P - center, axis=1)
+    radius = float(dist.mean())
+    if not np.isfinite(radius) or radius <= 0.0 or radius > 1.0:
+        raise BodyFitError("body points are degenerate (no sphere fits them)")
+    rms = float(np.sqrt(np.mean((dist - radius) ** 2)))
+    return BodyEstimate(center_base=center, radius_m=radius, rms_m=rms)
+
+
+def plane_normal_variance(
+    points: NDArray[np.float64], centroid: NDArray[np.float64], normal: NDArray[np.float64], sigma_mid: float
+) -> float:
+    """Variance (rad²) of a fitted plane's normal: ``σ_r² / (N · λ_mid)``.
+
+    ``σ_r`` is the robust (MAD) spread of the point-to-plane residuals, ``λ_mid = σ_mid² / N`` the
+    in-plane variance along the plane's narrower axis (``σ_mid`` its middle singular value).
+    """
+    n = points.shape[0]
+    if n < 3 or sigma_mid <= 0.0:
+        return math.inf
+    r = (points - centroid) @ normal
+    sigma_r = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-6
+    lam_mid = sigma_mid * sigma_mid / n
+    return sigma_r * sigma_r / (n * lam_mid)
+
+
+def fuse_root_normal(
+    n_plane: NDArray[np.float64],
+    var_plane: float,
+    centroid: NDArray[np.float64],
+    body_center: NDArray[np.float64],
+    sigma_prior_rad: float,
+) -> tuple[NDArray[np.float64], float]:
+    """Inverse-variance fusion of the plane normal with the body-centre → root direction.
+
+    Both inputs must point outward. Returns the fused unit normal and the weight (0..1) the
+    body prior received.
+    """
+    d = centroid - body_center
+    norm = float(np.linalg.norm(d))
+    if norm < 1e-6 or sigma_prior_rad <= 0.0 or not math.isfinite(var_plane):
+        return n_plane, 0.0
+    d = d / norm
+    w_plane = 1.0 / max(var_plane, 1e-12)
+    w_prior = 1.0 / (sigma_prior_rad * sigma_prior_rad)
+    fused = w_plane * n_plane + w_prior * d
+    fused /= np.linalg.norm(fused)
+    return fused, w_prior / (w_plane + w_prior)

@@ -1,0 +1,56 @@
+"""The body-shape prior on the root normal: sphere fit, plane-normal variance, fusion."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rog_cell.cell.perception.body_prior import (
+    BodyFitError,
+    fit_body,
+    fuse_root_normal,
+    plane_normal_variance,
+)
+from rog_cell.cell.pose import angle_between
+
+
+def test_sphere_fit_from_a_noisy_cap() -> None:
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(2000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[d[:, 2] < -0.3]  # the part facing a camera looking along +z
+    pts = np.array([0.01, -0.02, 0.25]) + 0.022 * d + rng.normal(scale=0.0003, size=d.shape)
+    body = fit_body(pts)
+    assert np.linalg.norm(body.center_base - [0.01, -0.02, 0.25]) < 0.001
+    assert body.radius_m == pytest.approx(0.022, abs=0.0005)
+    with pytest.raises(BodyFitError):
+        fit_body(pts[:5])
+
+
+def test_plane_variance_shrinks_with_more_points_and_grows_with_noise() -> None:
+    rng = np.random.default_rng(1)
+
+    def var(n: int, noise: float) -> float:
+        xy = rng.uniform(-0.01, 0.01, size=(n, 2))
+        pts = np.column_stack([xy, rng.normal(scale=noise, size=n)])
+        s = np.linalg.svd(pts - pts.mean(0), compute_uv=False)
+        return plane_normal_variance(pts, pts.mean(0), np.array([0.0, 0.0, 1.0]), float(s[1]))
+
+    assert var(1000, 0.0005) < var(100, 0.0005) < var(100, 0.002)
+    # σ_r / (extent·√N): 0.5 mm over a ±10 mm patch (σ_xy = 5.8 mm), 100 points → ~0.0086 rad
+    assert math.sqrt(var(100, 0.0005)) == pytest.approx(0.0005 / (0.02 / math.sqrt(12) * 10), rel=0.3)
+
+
+def test_fusion_weights_by_inverse_variance() -> None:
+    c = np.array([0.0, 0.0, 0.2])
+    n_plane = np.array([0.0, math.sin(0.1), -math.cos(0.1)])  # 0.1 rad off the true -z
+    body_centre = c + np.array([0.0, 0.0, 0.03])  # the prior says exactly -z
+    same, w = fuse_root_normal(n_plane, 0.01**2, c, body_centre, 0.01)
+    assert w == pytest.approx(0.5)
+    assert angle_between(same, [0, 0, -1]) == pytest.approx(0.05, abs=1e-3)
+    trusted, w = fuse_root_normal(n_plane, 1e-8, c, body_centre, 0.01)
+    assert w < 0.01 and angle_between(trusted, n_plane) < 1e-3
+    off, w = fuse_root_normal(n_plane, 0.01**2, c, body_centre, 0.0)
+    assert w == 0.0 and np.array_equal(off, n_plane)
