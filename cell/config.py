@@ -410,11 +410,11 @@ class PlanningConfig(_Strict):
     ``along_normal``: the gripper frame aligned with the target frame, F_g = F_t."""
     observe_flange_pose: PoseConfig = PoseConfig(position_m=(0.42, -0.075, 0.33), rpy_deg=(180.0, 0.0, 0.0))
     """wp0: the flange pose from which the camera observes the table."""
-    approach_distance_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.06
+    approach_distance_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.05
     """wp1 lies this far back from the grasp pose wp2 along the approach axis."""
-    place_approach_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.08
+    place_approach_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.07
     """wp4 lies this far above the placement pose wp5."""
-    retreat_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.06
+    retreat_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.05
     transfer_height_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.16
     """Height of the TCP at the reorientation waypoint wp3."""
     table_clearance_m: Annotated[float, Field(ge=0.0, le=0.05)] = 0.004

@@ -41,6 +41,8 @@ _MOTION_TIMEOUT_MARGIN_S = 5.0
 _OBSTACLE_MIN_HEIGHT_M = 0.006
 _OBSTACLE_STRIDE = 3
 _MAX_BODY_POINTS = 600
+_PRESHAPE_MARGIN_M = 0.010
+"""The fingers open this much wider than the produce for the grasp and the release."""
 
 
 class PickInterrupted(Exception):  # noqa: N818 - a control-flow signal, not an error
@@ -243,11 +245,23 @@ class PickRunner:
         record.plan = plan.summary()
         profile = plan.profile
 
-        await ctx.gripper.open()
+        # Pre-shape the fingers a little wider than the produce while the arm approaches (the
+        # checks cleared the full stroke, so any narrower opening is clear too).
+        stroke = ctx.gripper.stroke_m
+        opening = min(stroke, plan.grasp_width_m + _PRESHAPE_MARGIN_M)
         first = True
         for seg in plan.segments:
             self._begin(record, PickPhase(seg.phase), **({"plan": plan} if first else {}))
-            first = False
+            if first:
+                preshape = asyncio.ensure_future(ctx.gripper.open(width_m=opening))
+                try:
+                    await self._move(seg.motion, record, seg.marks)
+                finally:
+                    if not preshape.done():
+                        await asyncio.wait([preshape])
+                preshape.result()
+                first = False
+                continue
             await self._move(seg.motion, record, seg.marks)
             if seg.phase == "descend":
                 self._begin(record, PickPhase.GRASP)
@@ -265,7 +279,7 @@ class PickRunner:
                 return record
             elif seg.phase == "place":
                 self._begin(record, PickPhase.RELEASE)
-                await ctx.gripper.open()
+                await ctx.gripper.open(width_m=opening)
         self._end(record)
         record.cycle_s = ctx.clock() - t_start
         ctx.excluded_px.clear()  # the table changed
