@@ -29,8 +29,13 @@ run-fr5: $(STAMP)
 	trap "kill $$emu 2>/dev/null" EXIT INT TERM; sleep 2; \
 	$(BIN)/rog-cell serve --config $(FR5_CONFIG)
 
-test: $(STAMP)
+test: $(STAMP) chromium
 	@$(BIN)/python -m pytest
+
+# Browser tests drive Debian's Chromium (Playwright, no `playwright install`); install it once.
+chromium:
+	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null) \
+		|| echo "chromium could not be installed: the browser tests will be skipped"
 
 bench: $(STAMP)
 	@$(BIN)/python bench/kinematics.py

@@ -7,7 +7,10 @@ default; ``--masks truth`` uses the renderer's ground-truth masks). Cycle times 
 seconds at the default config's FR5 limits; a success is the true root within 20° of straight
 down inside the holder.
 
-Scenes are the "pickable" distribution of ``rog_cell.assembly.SceneSpec``: root tilt 30–70°
+The camera mount is taken as calibrated (the simulated camera's true mount equals the
+configured one; the shipped config starts it ~1° / 4.7 mm off so that hand-eye calibration has
+something to correct). Scenes are the "pickable" distribution of
+``rog_cell.assembly.SceneSpec``: root tilt 30–70°
 from vertical (a root facing straight up cannot be turned root-down from one grasp with a
 parallel gripper on a flat table) and produce up to 47 mm wide (the stroke is 50 mm).
 
@@ -49,21 +52,25 @@ def main(argv: list[str] | None = None) -> int:
     results: list[TrialSummary] = []
     t0 = time.monotonic()
     for estimator in ("robust", "svd"):
-        config = with_overrides(base, time_scale=args.time_scale, estimator=estimator)
+        config = with_overrides(base, time_scale=args.time_scale, estimator=estimator, calibrated=True)
         for k, (produce, scene) in enumerate(CASES):
             seed = args.seed + 1000 * k
             print(f"running {produce}/{scene}/{estimator} ({trials} trials) ...", file=sys.stderr, flush=True)
             results.append(run_trials(config, produce=produce, scene=scene, trials=trials, seed=seed))
 
-    print(f"{'produce':<8} {'scene':<10} {'estimator':<9} {'trials':>6} {'success':>8} {'rate':>8} "
-          f"{'cycle mean [s]':>15} {'plan med [ms]':>14} {'normal med [°]':>15}")
+    print(
+        f"{'produce':<8} {'scene':<10} {'estimator':<9} {'trials':>6} {'success':>8} {'rate':>8} "
+        f"{'cycle mean [s]':>15} {'plan med [ms]':>14} {'normal med [°]':>15}"
+    )
     for r in results:
         d = r.to_json()
         cyc = f"{d['cycle_s_mean']:.2f}" if d["cycle_s_mean"] is not None else "-"
         plan = f"{d['plan_ms_median']:.1f}" if d["plan_ms_median"] is not None else "-"
         err = f"{d['normal_err_median_deg']:.2f}" if d["normal_err_median_deg"] is not None else "-"
-        print(f"{r.produce:<8} {r.scene:<10} {r.estimator:<9} {r.trials:>6} {r.successes:>8} "
-              f"{100 * r.success_rate:>7.1f}% {cyc:>15} {plan:>14} {err:>15}")
+        print(
+            f"{r.produce:<8} {r.scene:<10} {r.estimator:<9} {r.trials:>6} {r.successes:>8} "
+            f"{100 * r.success_rate:>7.1f}% {cyc:>15} {plan:>14} {err:>15}"
+        )
         for reason, count in r.failures.most_common():
             print(f"{'':<20} {count:>4} x {reason}")
 

@@ -126,6 +126,8 @@ class CellController:
         self._lock = asyncio.Lock()
         self._failed_in_a_row = 0
         self._interrupt_reason = "stopped"
+        self._halt = False
+        """Set by a stop, hold, abort or cancel: the pick loop starts nothing new."""
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -206,7 +208,9 @@ class CellController:
             new_state = apply_command(self.state, cmd)
             if cmd in (Command.STOP, Command.HOLD, Command.ABORT, Command.SUSPEND):
                 # The robot stops first, then the running pick is cancelled, then the state changes.
+                # The halt flag keeps the pick loop from starting anything new in between.
                 self._interrupt_reason = f"{cmd.value} command"
+                self._halt = True
                 await self._stop_motion()
                 await self._cancel_execute()
             self._set_state(new_state, reason=f"{cmd.value} command")
@@ -227,6 +231,7 @@ class CellController:
             job = self.jobs.get(job_id)
             if job.status is JobStatus.RUNNING and self.current_job_id == job_id:
                 self._interrupt_reason = f"job cancelled ({reason})"
+                self._halt = True
                 await self._stop_motion()
                 await self._cancel_execute()
                 job = self.jobs.cancel(job_id, reason)
@@ -350,6 +355,7 @@ class CellController:
     # -- Execute -------------------------------------------------------------------------------
 
     def _spawn_execute(self) -> None:
+        self._halt = False
         self._execute_task = asyncio.create_task(self._execute(), name="cell-execute")
 
     async def _execute(self) -> None:
@@ -373,7 +379,7 @@ class CellController:
 
     async def _execute_loop(self) -> None:
         recovered = False
-        while self.state is State.EXECUTE:
+        while self.state is State.EXECUTE and not self._halt:
             job = self._current_or_next_job()
             if job is None:
                 if self.complete_when_idle:
@@ -386,7 +392,9 @@ class CellController:
             if job.spec.holder not in holders:
                 self._finish_job(job, JobStatus.FAILED, f"holder {job.spec.holder!r} is not taught")
                 continue
-            runner = PickRunner(self.ctx, self._set_phase)
+            runner = PickRunner(
+                self.ctx, self._set_phase, halted=lambda: self._halt, on_perceived=self._perceived
+            )
             if not recovered:
                 try:
                     await self._recover_pose(runner)
@@ -424,6 +432,15 @@ class CellController:
                 self._set_state(State.SUSPENDING, f"starved: {record.reason}")
                 self._set_state(state_complete(State.SUSPENDING), f"starved: {record.reason}")
                 return
+
+    def _perceived(self, frame: Any, result: Any) -> None:
+        """The newest capture and its perception result, for the viewer (before the pick moves)."""
+        self.last_frame = frame
+        self.last_perception = result
+        self.events.publish(
+            "perception",
+            {"job_id": self.current_job_id, "status": result.status, "reason": result.reason},
+        )
 
     def _current_or_next_job(self) -> Job | None:
         if self.current_job_id is not None:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .calibration.mount import CameraMount
 from .config import CellConfig
 from .devices import Camera, Gripper, Robot, Trajectory
 from .kinematics import Fr5Model, fk_flange
@@ -67,6 +68,9 @@ class PickContext:
     """Simulation: compare the perception result with ground truth (normal error, ...)."""
     score_hook: Callable[[], dict[str, Any] | None] | None = None
     """Simulation: the score of the placement just made, or ``None``."""
+    camera_mount: CameraMount | None = None
+    """The active camera mount ``T_co_ca`` (config or accepted calibration); ``None`` uses the
+    model's configured one."""
     compute: Callable[[], contextlib.AbstractContextManager[None]] = contextlib.nullcontext
     """Wraps the controller's own computation (perception, planning); the simulator uses it to
     charge that computation its real duration on the simulated clock."""
@@ -100,9 +104,24 @@ class _ExcludingSegmenter:
 class PickRunner:
     """Runs one pick and records it."""
 
-    def __init__(self, ctx: PickContext, on_phase: PhaseListener) -> None:
+    def __init__(
+        self,
+        ctx: PickContext,
+        on_phase: PhaseListener,
+        *,
+        halted: Callable[[], bool] = lambda: False,
+        on_perceived: Callable[[RgbdFrame, PerceptionResult], None] | None = None,
+    ) -> None:
+        """Args:
+        ctx: the devices and planning objects.
+        on_phase: called at the start of every phase.
+        halted: ``True`` once a stop was requested: no further motion starts.
+        on_perceived: called with the frame and the perception result as soon as they exist.
+        """
         self.ctx = ctx
         self._on_phase = on_phase
+        self._halted = halted
+        self._on_perceived = on_perceived
         self.plan: Plan | None = None
         self.perception: PerceptionResult | None = None
         self.frame: RgbdFrame | None = None
@@ -129,6 +148,8 @@ class PickRunner:
         marks: tuple[tuple[str, float], ...] = (),
     ) -> None:
         """Execute one motion; phases in ``marks`` begin at their times into it."""
+        if self._halted():
+            raise PickInterrupted("stop requested")
         timeout = motion.duration + _MOTION_TIMEOUT_MARGIN_S
         if not marks or record is None:
             outcome = await self.ctx.robot.execute(motion, timeout_s=timeout)
@@ -207,7 +228,8 @@ class PickRunner:
         self._begin(record, PickPhase.OBSERVE)
         await self.move_to_joints(planner.q_observe)
         frame = await ctx.camera.capture(timeout_s=2.0)
-        T_base_ca = fk_flange(ctx.model, ctx.robot.state().q) @ ctx.model.T_co_ca
+        T_co_ca = ctx.model.T_co_ca if ctx.camera_mount is None else ctx.camera_mount.T_co_ca
+        T_base_ca = fk_flange(ctx.model, ctx.robot.state().q) @ T_co_ca
         inner = ctx.segmenter if ctx.segmenter is not None else TruthSegmenter.for_frame(frame)
         segmenter = _ExcludingSegmenter(inner, ctx.excluded_px)
         with ctx.compute():
@@ -215,6 +237,8 @@ class PickRunner:
                 frame, segmenter, produce=produce, T_base_ca=T_base_ca, cfg=ctx.config.perception
             )
         self.frame, self.perception = frame, result
+        if self._on_perceived is not None:
+            self._on_perceived(frame, result)
         record.perception = result.to_json()
         if ctx.truth_hook is not None:
             record.truth = ctx.truth_hook(frame, result)

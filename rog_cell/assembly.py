@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rog_cell.cell.calibration.mount import CameraMount
 from rog_cell.cell.config import CellConfig, GripperSimConfig, RobotSimConfig
 from rog_cell.cell.controller import CellController
 from rog_cell.cell.errors import ConfigError
@@ -168,6 +169,7 @@ def build_sim_cell(
     complete_when_idle: bool = False,
     disturbance: Disturbance | None = None,
     restock: bool = False,
+    camera_mount: CameraMount | None = None,
 ) -> SimCell:
     """Build the cell described by ``config`` around a simulated world (see the module docstring).
 
@@ -175,6 +177,9 @@ def build_sim_cell(
         scene: the table's first scene (default: a seeded one from ``scene_spec``).
         restock: refill an empty table with the next seeded scene (a feeder), so a long-running
             simulated service never starves; off, an empty table suspends the cell (starved).
+        camera_mount: the active (believed) camera mount ``T_co_ca`` perception uses; default
+            the configured ``kinematics.T_co_ca``. The simulated camera itself renders from
+            ``camera.true_T_co_ca`` when set (an uncalibrated cell that calibration corrects).
 
     Raises:
         ConfigError: a gripper or camera kind other than ``sim`` (the world must see them), or an
@@ -225,8 +230,13 @@ def build_sim_cell(
     robot_box["robot"] = robot
     gripper = SimGripper(gripper_cfg, clock, world.contact_width, on_change=world.on_gripper)
 
+    # The simulated camera renders from its TRUE mount on the flange; perception uses the
+    # believed one (config, or the accepted hand-eye calibration in ``camera_mount``).
+    true_mount = config.camera.true_T_co_ca
+    T_co_ca_true = model.T_co_ca if true_mount is None else true_mount.matrix()
+
     def camera_pose() -> NDArray[np.float64]:
-        return fk_flange(model, robot.state().q) @ model.T_co_ca
+        return fk_flange(model, robot.state().q) @ T_co_ca_true
 
     camera = SimD405(
         config.camera,
@@ -249,6 +259,7 @@ def build_sim_cell(
         truth_hook=_truth_hook(world),
         score_hook=_score_hook(world),
         compute=lambda: clock.frozen(count_wall=True),
+        camera_mount=camera_mount or CameraMount(model.T_co_ca, source="config"),
     )
     bus = events or EventBus()
     queue = jobs or InMemoryJobQueue()

@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "emulator": ("rog_cell.commands.emulator", "run the FR5 controller emulator on loopback"),
     "record": ("rog_cell.commands.record", "record RGB-D frames from the camera into a replay folder"),
     "demo": ("rog_cell.commands.demo", "run seeded pick-place trials on the simulated cell"),
+    "dataset": ("rog_cell.commands.dataset", "build a segmentation training set from a backdrop video"),
 }
 """Subcommand name → (module, one-line help)."""
 

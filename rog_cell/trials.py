@@ -72,10 +72,20 @@ class TrialSummary:
 
 
 def with_overrides(
-    config: CellConfig, *, time_scale: float | None = None, estimator: str | None = None
+    config: CellConfig,
+    *,
+    time_scale: float | None = None,
+    estimator: str | None = None,
+    calibrated: bool | None = None,
 ) -> CellConfig:
-    """A copy of ``config`` with the simulated time scale and/or the root estimator replaced."""
+    """A copy of ``config`` with the simulated time scale and/or the root estimator replaced.
+
+    ``calibrated=True`` makes the simulated camera's true mount equal the configured one (as
+    after a hand-eye calibration); the shipped config starts it slightly off on purpose.
+    """
     out = config
+    if calibrated and hasattr(out.camera, "true_T_co_ca"):
+        out = out.model_copy(update={"camera": out.camera.model_copy(update={"true_T_co_ca": None})})
     if time_scale is not None:
         out = out.model_copy(update={"robot": out.robot.model_copy(update={"time_scale": time_scale})})
     if estimator is not None:

@@ -21,7 +21,8 @@ from rog_cell.web.dashboard import mount_dashboard
 from rog_cell.web.scene import ScenePublisher
 
 from .problems import PROBLEM_RESPONSES, BodySizeLimit, install_problem_handlers
-from .routes import cell, events, health, holders, jobs, robot, viser_proxy, ws
+from .routes import cell, events, health, holders, jobs, robot, session, viser_proxy, ws
+from .routes.calibration import router as calibration_router
 from .service import CellService
 
 __all__ = ["create_app", "API_PREFIX"]
@@ -91,8 +92,10 @@ def create_app(config: CellConfig) -> FastAPI:
         events.router,
         events.metrics_router,
         viser_proxy.api_router,
+        session.router,
     ):
         app.include_router(router, prefix=API_PREFIX)
+    app.include_router(calibration_router, prefix=API_PREFIX)
     app.include_router(ws.router, prefix=API_PREFIX)
     app.include_router(viser_proxy.router)
     mount_dashboard(app)

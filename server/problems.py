@@ -18,6 +18,13 @@ from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from rog_cell.cell.calibration import (
+    AcceptRefused,
+    CalibrationInvalid,
+    CalibrationStateError,
+    SampleRefused,
+    SolveRefused,
+)
 from rog_cell.cell.controller import UnknownHolder
 from rog_cell.cell.devices import DeviceFault
 from rog_cell.cell.errors import CellError
@@ -60,6 +67,8 @@ class Problem(BaseModel):
     errors: list[FieldError] | None = None
     state: str | None = None
     allowed: list[str] | None = None
+    reason: str | None = None
+    """A stable code of why a request was refused (e.g. calibration: ``no_board``)."""
 
 
 class ApiError(Exception):
@@ -164,6 +173,17 @@ def install_problem_handlers(app: FastAPI) -> None:
             return problem_response(409, "Manual motion refused", str(exc), state=exc.state.value)
         if isinstance(exc, ManualMotionInvalid):
             return problem_response(422, "Manual motion invalid", str(exc), field=exc.field)
+        if isinstance(exc, CalibrationInvalid):
+            if exc.field in ("session_id", "result_id", "index"):
+                return problem_response(404, "Calibration item not found", str(exc), field=exc.field)
+            return problem_response(422, "Calibration request invalid", str(exc), field=exc.field)
+        if isinstance(exc, SampleRefused | SolveRefused | AcceptRefused):
+            title = {SampleRefused: "Sample refused", SolveRefused: "Solve refused"}.get(
+                type(exc), "Accept refused"
+            )
+            return problem_response(409, title, str(exc), reason=exc.reason)
+        if isinstance(exc, CalibrationStateError):
+            return problem_response(409, "Calibration state", str(exc))
         if isinstance(exc, MotionError):
             return problem_response(422, "Motion invalid", str(exc))
         if isinstance(exc, DeviceFault):

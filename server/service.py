@@ -26,9 +26,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rog_cell.assembly import SimCell, build_sim_cell
-from rog_cell.cell.config import CellConfig
+from rog_cell.cell.calibration import CalibrationManager, CameraMount
+from rog_cell.cell.config import CameraSimConfig, CellConfig
 from rog_cell.cell.kinematics import fk_flange, ik_nearest
-from rog_cell.cell.manual_motion import ManualMotion, ManualMotionInvalid
+from rog_cell.cell.manual_motion import MANUAL_MOTION_STATES, ManualMotion, ManualMotionInvalid
 from rog_cell.cell.planning import holder_gripper_point
 from rog_cell.cell.records import PickRecord
 from rog_cell.cell.sim.world import HolderSite
@@ -36,6 +37,7 @@ from rog_cell.cell.sim.world import HolderSite
 from .auth import TokenRegistry, load_tokens
 from .metrics import Metrics
 from .store import Database, HolderRecord, HolderStore, PersistentEventBus, PickStore, SqliteJobQueue
+from .store.calibration import CalibrationStore
 from .store.json import dumps
 from .streams import StatusBroadcaster
 
@@ -59,6 +61,9 @@ class CellService:
     status: StatusBroadcaster
     metrics: Metrics
     tokens: TokenRegistry
+    calibration: CalibrationManager
+    camera_mount: CameraMount
+    """The active ``T_co_ca`` (configured, or the accepted hand-eye calibration)."""
     interrupted_on_start: list[str] = field(default_factory=list)
     started_at: float = field(default_factory=time.time)
 
@@ -87,6 +92,7 @@ class CellService:
             job_running=lambda: controller.current_job_id is not None,
         )
         metrics = Metrics()
+        camera_mount, calibration = _calibration(config, cell, manual, CalibrationStore(db))
         service_box: dict[str, CellService] = {}
         status = StatusBroadcaster(
             lambda tick: service_box["s"].status_sample(tick),
@@ -107,6 +113,8 @@ class CellService:
             status=status,
             metrics=metrics,
             tokens=tokens,
+            calibration=calibration,
+            camera_mount=camera_mount,
             interrupted_on_start=interrupted,
         )
         service_box["s"] = service
@@ -206,3 +214,58 @@ class CellService:
             "moving": bool(robot_state.moving),
             "p_base_co_m": [float(v) for v in p_base_co],
         }
+
+
+def _calibration(
+    config: CellConfig, cell: SimCell, manual: ManualMotion, store: CalibrationStore
+) -> tuple[CameraMount, CalibrationManager]:
+    """The active camera mount and the calibration flow of the cell.
+
+    In simulation the camera renders from the camera's *true* mount (``camera.true_T_co_ca``),
+    so that hand-eye calibration has something to find, and a calibration session lays its
+    ChArUco board on the simulated table.
+    """
+    T_config = config.kinematics.T_co_ca.matrix()
+    mount = CameraMount(T_config, source="config")
+    model, robot, controller = cell.model, cell.robot, cell.controller
+    # Perception reads the active mount at every capture (the simulated camera itself renders
+    # from its true mount, set up by the assembly).
+    controller.ctx.camera_mount = mount
+    sim_truth = None
+    on_board = None
+    if isinstance(config.camera, CameraSimConfig):
+        true_pose = config.camera.true_T_co_ca
+        sim_truth = T_config if true_pose is None else true_pose.matrix()
+
+        def on_board(board: object) -> None:
+            cell.world.board = board  # type: ignore[assignment]
+
+    def busy() -> str | None:
+        if controller.state not in MANUAL_MOTION_STATES:
+            return f"calibration is refused in state {controller.state.value}"
+        if controller.current_job_id is not None:
+            return "a job is running"
+        return None
+
+    cal = config.calibration
+    limits = cell.planner.joint_limits.with_speed_override(
+        min(cal.auto_speed_pct, config.manual_motion.max_speed_pct)
+    )
+    manager = CalibrationManager(
+        robot=robot,
+        camera=cell.camera,
+        model=model,
+        limits=limits,
+        mover=manual,
+        mount=mount,
+        store=store,
+        config=cal,
+        T_co_ca_config=T_config,
+        table_z_m=config.planning.table.height_m,
+        busy=busy,
+        on_board=on_board,
+        sim_truth=sim_truth,
+        workspace=(config.manual_motion.workspace_min_m, config.manual_motion.workspace_max_m),
+    )
+    manager.load_active()
+    return mount, manager

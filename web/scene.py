@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import io
 import logging
 import time
 from dataclasses import dataclass, field
@@ -183,14 +184,15 @@ class ScenePublisher:
     async def start(self) -> None:
         """Start viser, build the scene and start the update tasks (on the running app loop)."""
         cfg = self.config
-        server = viser.ViserServer(host=cfg.host, port=cfg.port, verbose=False)
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner even when not verbose
+            server = viser.ViserServer(host=cfg.host, port=cfg.port, verbose=False)
         self.server = server
-        server.gui.configure_theme(show_share_button=False, control_layout="collapsible", dark_mode=False)
+        server.gui.configure_theme(show_share_button=False, dark_mode=False)
         _disable_share(server)
         server.scene.set_up_direction("+z")
         table = self._service.config.planning.table
         cx, cy = table.center_m
-        server.initial_camera.position = (cx + 0.9, cy - 1.0, table.height_m + 0.8)
+        server.initial_camera.position = (cx + 0.75, cy - 0.85, table.height_m + 0.7)
         server.initial_camera.look_at = (cx - 0.1, cy, table.height_m + 0.15)
         loop = asyncio.get_running_loop()
         controller = self._service.cell.controller
@@ -537,6 +539,14 @@ class ScenePublisher:
         self.stats.path_points = int(path.shape[0])
 
     # -- queries (tests, metrics) ----------------------------------------------------------
+
+    def caught_up(self) -> bool:
+        """Whether the scene shows the controller's latest frame, perception and plan."""
+        c = self._service.cell.controller
+        seen = self._seen
+        return (
+            c.last_frame is None or (c.last_frame is seen.frame and c.last_perception is seen.perception)
+        ) and (c.last_plan is None or c.last_plan is seen.plan)
 
     def tcp_now(self) -> NDArray[np.float64]:
         """The robot's TCP position now, ``base``, m (what the drawn gripper should show)."""

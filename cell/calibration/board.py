@@ -42,7 +42,9 @@ ArucoDictionary = Literal[
     "DICT_7X7_50",
     "DICT_7X7_100",
 ]
-ARUCO_DICTIONARIES: Final[dict[str, int]] = {name: int(getattr(cv2.aruco, name)) for name in ArucoDictionary.__args__}  # type: ignore[attr-defined]
+ARUCO_DICTIONARIES: Final[dict[str, int]] = {
+    name: int(getattr(cv2.aruco, name)) for name in ArucoDictionary.__args__
+}  # type: ignore[attr-defined]
 """Dictionary name → OpenCV predefined dictionary id."""
 
 _DICT_SIZES: Final = {"50": 50, "100": 100, "250": 250}

@@ -19,7 +19,14 @@ from ..pose import make_transform
 from ..rgbd import Intrinsics
 from .board import BoardSpec, charuco_board
 
-__all__ = ["BoardView", "BoardRejection", "RejectionReason", "camera_matrix", "detect_board", "project_points"]
+__all__ = [
+    "BoardView",
+    "BoardRejection",
+    "RejectionReason",
+    "camera_matrix",
+    "detect_board",
+    "project_points",
+]
 
 RejectionReason = Literal["no_board", "too_few_corners", "pose_failed", "reprojection_too_large"]
 
@@ -132,7 +139,10 @@ def detect_board(
     T = make_transform(R, tvec.reshape(3))
     if T[2, 3] <= 0:
         return BoardRejection(
-            "pose_failed", "the estimated board pose lies behind the camera", corner_count=n, marker_count=markers
+            "pose_failed",
+            "the estimated board pose lies behind the camera",
+            corner_count=n,
+            marker_count=markers,
         )
     rms = float(np.sqrt(np.mean(np.sum((project_points(T, obj, intrinsics) - img) ** 2, axis=1))))
     if not rms <= max_reprojection_px:

@@ -40,7 +40,8 @@ class _Refusal(CalibrationError):
 
 class SampleRefused(_Refusal):
     """A sample was not taken. Reasons: ``no_board``, ``too_few_corners``, ``pose_failed``,
-    ``reprojection_too_large``, ``robot_moving``, ``robot_fault``, ``duplicate_pose``."""
+    ``reprojection_too_large``, ``robot_moving``, ``robot_fault``, ``duplicate_pose``, ``cell_busy``,
+    ``session_full``."""
 
 
 class SolveRefused(_Refusal):

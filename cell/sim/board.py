@@ -160,7 +160,12 @@ def board_albedo(
             map_x[bad] = -10.0
             map_y[bad] = -10.0
             acc += cv2.remap(
-                tex, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=border
+                tex,
+                map_x,
+                map_y,
+                interpolation=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=border,
             )
     acc *= np.float32(1.0 / (n * n))
     return acc[vs - v0, us - u0]

@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from ..devices import GripperState
 from ..pose import angle_between, invert_transform
+from .board import BoardPlane
 from .scene import Produce, Scene
 
 __all__ = ["HolderSite", "PlacementScore", "Disturbance", "SimWorld"]
@@ -120,6 +121,8 @@ class SimWorld:
         self._disturbance = disturbance or Disturbance()
         self._rng = np.random.default_rng(seed)
         self.scores: list[PlacementScore] = []
+        self.board: BoardPlane | None = None
+        """A printed board lying on the table (calibration), seen by the camera in every scene."""
         self.load_scene(scene)
 
     # -- scene -------------------------------------------------------------------------------
@@ -139,7 +142,10 @@ class SimWorld:
         if not self._on_table and self._carried is None and self._restock is not None:
             self._restocks += 1
             self.load_scene(self._restock(self._restocks))
-        return replace(self.scene, produce=tuple(self._on_table[i] for i in sorted(self._on_table)))
+        board = self.board if self.board is not None else self.scene.board
+        return replace(
+            self.scene, produce=tuple(self._on_table[i] for i in sorted(self._on_table)), board=board
+        )
 
     def table_indices(self) -> list[int]:
         """Scene indices of the produce on the table, in :meth:`camera_scene` order."""

@@ -102,6 +102,11 @@ class SimD405:
     def closed(self) -> bool:
         return self._closed
 
+    def set_pose_source(self, pose: PoseSource) -> None:
+        """Render later captures from ``pose()`` (e.g. the flange pose times the camera's *true*
+        mount, which hand-eye calibration has to find)."""
+        self._pose = pose
+
     def _render(self, scene: Scene, T_base_ca: NDArray[np.float64], stamp: float) -> RgbdFrame:
         with self._rng_lock:
             return render(

@@ -28,6 +28,11 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
         "loop's timer granularity starts to add dead time after each motion)",
     )
     parser.add_argument("--config", default=None, help="cell YAML file (default: the shipped simulated cell)")
+    parser.add_argument(
+        "--uncalibrated",
+        action="store_true",
+        help="keep the simulated camera's true mount off the configured one (as before hand-eye calibration)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object as the last line")
 
 
@@ -54,7 +59,12 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--trials", "", "must be >= 1")
     if not args.time_scale > 0:
         raise ConfigError("--time-scale", "", "must be > 0")
-    config = with_overrides(load_config(args.config), time_scale=args.time_scale, estimator=args.estimator)
+    config = with_overrides(
+        load_config(args.config),
+        time_scale=args.time_scale,
+        estimator=args.estimator,
+        calibrated=not args.uncalibrated,
+    )
     if args.masks == "truth":
         seg = config.perception.segmenter.model_copy(update={"backend": "truth"})
         config = config.model_copy(

@@ -1,0 +1,461 @@
+// ROG-Cell operator dashboard: plain JS, no build step.
+//
+// Tokens: the operator logs in with one or more API tokens (sessionStorage, this tab only); each
+// action uses a token whose role may do it (commands and teaching: operator; jobs: mes).
+// Live: /api/v1/ws/status (state, phase, joints at a fixed rate) and /api/v1/ws/events (state,
+// job, pick, holder events; resumed after a lost connection with ?after_seq=<last seen>).
+"use strict";
+
+const API = "/api/v1";
+const COMMANDS = ["reset", "start", "stop", "hold", "unhold", "suspend", "unsuspend", "abort", "clear"];
+const ACTION_ROLES = { command: ["operator"], teach: ["operator"], job: ["mes"], cancel: ["mes", "operator"] };
+const BACKOFF_MIN_MS = 500;
+const BACKOFF_MAX_MS = 8000;
+const MAX_PICKS = 20;
+
+const state = {
+  tokens: JSON.parse(sessionStorage.getItem("rogcell.tokens") || "{}"), // role -> token
+  lastSeq: 0,
+  allowed: [],
+  holders: [],
+  picks: [],
+  streams: {},
+  statusTimes: [],
+  started: false,
+  seqs: [], // the most recent event sequence numbers received (oldest first)
+};
+
+const $ = (id) => document.getElementById(id);
+
+function el(tag, attrs = {}, ...children) {
+  const node = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === "dataset") Object.assign(node.dataset, v);
+    else if (k.startsWith("on")) node.addEventListener(k.slice(2), v);
+    else node.setAttribute(k, v);
+  }
+  for (const c of children) node.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  return node;
+}
+
+// -- messages ------------------------------------------------------------------------------
+
+let messageTimer = null;
+function showMessage(text, kind = "info") {
+  const box = $("message");
+  box.textContent = text;
+  box.className = `message message-${kind}`;
+  box.hidden = false;
+  clearTimeout(messageTimer);
+  if (kind !== "error") messageTimer = setTimeout(() => { box.hidden = true; }, 6000);
+}
+
+function setConnection(text, ok) {
+  const c = $("conn");
+  c.textContent = text;
+  c.className = `conn ${ok ? "conn-on" : "conn-off"}`;
+}
+
+// -- HTTP ----------------------------------------------------------------------------------
+
+function anyToken() {
+  return state.tokens.operator || state.tokens.mes || state.tokens.viewer || null;
+}
+
+function tokenFor(action) {
+  for (const role of ACTION_ROLES[action]) if (state.tokens[role]) return state.tokens[role];
+  return null;
+}
+
+class ApiProblem extends Error {
+  constructor(status, body) {
+    super(body && body.detail ? body.detail : `HTTP ${status}`);
+    this.status = status;
+    this.body = body || {};
+  }
+}
+
+async function api(method, path, { body, token, headers } = {}) {
+  const t = token || anyToken();
+  const init = { method, headers: { ...(headers || {}) } };
+  if (t) init.headers.Authorization = `Bearer ${t}`;
+  if (body !== undefined) {
+    init.headers["Content-Type"] = "application/json";
+    init.body = JSON.stringify(body);
+  }
+  let r;
+  try {
+    r = await fetch(API + path, init);
+  } catch (err) {
+    throw new ApiProblem(0, { title: "Network error", detail: `the service is not reachable (${err.message})` });
+  }
+  const text = await r.text();
+  let data = null;
+  try { data = text ? JSON.parse(text) : null; } catch (_) { data = { detail: text }; }
+  if (!r.ok) throw new ApiProblem(r.status, data);
+  return data;
+}
+
+function describeProblem(action, err) {
+  const b = err.body || {};
+  if (err.status === 409) {
+    const allowed = b.allowed ? ` Allowed now: ${b.allowed.join(", ") || "none"}.` : "";
+    const st = b.state ? ` (state ${b.state})` : "";
+    return `Refused${st}: ${b.detail || b.title}.${allowed}`;
+  }
+  if (err.status === 401) return "Not logged in or the token is unknown: log in again.";
+  if (err.status === 403) return `Not allowed: ${b.detail || "this token's role may not do this"}.`;
+  if (err.status === 422 && b.errors) {
+    return `Invalid ${action}: ` + b.errors.map((e) => `${e.loc.slice(1).join(".")}: ${e.msg}`).join("; ");
+  }
+  return `${action} failed: ${b.detail || err.message}`;
+}
+
+// -- login ---------------------------------------------------------------------------------
+
+function saveTokens() {
+  sessionStorage.setItem("rogcell.tokens", JSON.stringify(state.tokens));
+}
+
+function renderRoles() {
+  const ul = $("roles");
+  ul.replaceChildren(...Object.keys(state.tokens).map((role) => el("li", { dataset: { role } }, `Logged in as ${role}`)));
+  const loggedIn = Object.keys(state.tokens).length > 0;
+  $("logout-button").hidden = !loggedIn;
+  $("app").hidden = !loggedIn;
+  $("job-submit").disabled = !state.tokens.mes;
+  $("job-submit").title = state.tokens.mes ? "" : "queuing jobs needs an MES token";
+}
+
+async function login(token) {
+  let who;
+  try {
+    who = await api("GET", "/auth/whoami", { token });
+  } catch (err) {
+    showMessage(err.status === 401 ? "Unknown token." : describeProblem("log in", err), "error");
+    return;
+  }
+  state.tokens[who.role] = token;
+  saveTokens();
+  renderRoles();
+  showMessage(`Logged in as ${who.role}.`);
+  await start();
+}
+
+function logout() {
+  state.tokens = {};
+  state.started = false;
+  state.lastSeq = 0;
+  state.seqs = [];
+  state.picks = [];
+  renderPicks();
+  saveTokens();
+  for (const s of Object.values(state.streams)) s.close();
+  state.streams = {};
+  renderRoles();
+  setConnection("Not connected", false);
+}
+
+// -- cell ----------------------------------------------------------------------------------
+
+function renderCommands() {
+  const box = $("commands");
+  if (!box.childElementCount) {
+    for (const cmd of COMMANDS) {
+      box.append(el("button", { type: "button", dataset: { command: cmd }, onclick: () => sendCommand(cmd) }, cmd));
+    }
+  }
+  const operator = !!state.tokens.operator;
+  for (const b of box.querySelectorAll("button")) {
+    const ok = state.allowed.includes(b.dataset.command);
+    b.hidden = !ok;
+    b.disabled = !ok || !operator;
+    b.title = operator ? "" : "commands need an operator token";
+  }
+}
+
+function renderCell(c) {
+  $("cell-state").textContent = c.state;
+  $("cell-phase").textContent = c.phase || "-";
+  $("cell-job").textContent = c.job_id || "-";
+  if ("reason" in c) $("cell-reason").textContent = c.reason || "-";
+  if ("queue_length" in c) $("cell-queue").textContent = c.queue_length;
+  if (c.counters) $("cell-counters").textContent = `${c.counters.succeeded} ok / ${c.counters.processed} processed`;
+  if (c.allowed) {
+    state.allowed = c.allowed;
+    renderCommands();
+  }
+}
+
+async function sendCommand(command) {
+  const token = tokenFor("command");
+  if (!token) return showMessage("Commands need an operator token.", "error");
+  try {
+    const c = await api("POST", "/cell/commands", { body: { command }, token });
+    renderCell(c);
+    showMessage(`Command ${command} accepted: now ${c.state}.`);
+  } catch (err) {
+    showMessage(describeProblem(`command ${command}`, err), "error");
+    refreshCell();
+  }
+}
+
+async function refreshCell() {
+  try {
+    const c = await api("GET", "/cell");
+    renderCell(c);
+    return c;
+  } catch (err) {
+    showMessage(describeProblem("reading the cell", err), "error");
+    return null;
+  }
+}
+
+// -- jobs ----------------------------------------------------------------------------------
+
+async function refreshJobs() {
+  let page;
+  try { page = await api("GET", "/jobs?limit=20"); } catch (err) { return; }
+  const rows = page.data.map((j) => {
+    const cancellable = j.status === "queued" || j.status === "running";
+    return el("tr", { dataset: { job: j.id, status: j.status } },
+      el("td", {}, j.id), el("td", { class: `status status-${j.status}` }, j.status), el("td", {}, j.produce),
+      el("td", {}, j.holder), el("td", {}, `${j.succeeded}/${j.count}`), el("td", {}, j.reason || ""),
+      el("td", {}, cancellable ? el("button", { type: "button", onclick: () => cancelJob(j.id) }, "Cancel") : ""));
+  });
+  $("job-table").tBodies[0].replaceChildren(...rows);
+}
+
+async function submitJob(ev) {
+  ev.preventDefault();
+  const token = tokenFor("job");
+  if (!token) return showMessage("Queuing jobs needs an MES token: log in with one as well.", "error");
+  const body = {
+    produce: $("job-produce").value,
+    holder: $("job-holder").value,
+    count: Number($("job-count").value),
+    priority: Number($("job-priority").value || 0),
+  };
+  const key = `dash-${Date.now()}-${Math.random().toString(36).slice(2)}`;
+  try {
+    const job = await api("POST", "/jobs", { body, token, headers: { "Idempotency-Key": key } });
+    showMessage(`Job ${job.id} queued.`);
+    refreshJobs();
+  } catch (err) {
+    showMessage(describeProblem("job", err), "error");
+  }
+}
+
+async function cancelJob(id) {
+  try {
+    await api("POST", `/jobs/${encodeURIComponent(id)}/cancel`, { token: tokenFor("cancel") });
+    showMessage(`Job ${id} cancelled.`);
+  } catch (err) {
+    showMessage(describeProblem("cancel", err), "error");
+  }
+  refreshJobs();
+}
+
+// -- picks ---------------------------------------------------------------------------------
+
+function fmt(v, digits, unit) {
+  return v === null || v === undefined || Number.isNaN(v) ? "-" : `${Number(v).toFixed(digits)}${unit}`;
+}
+
+function addPick(p) {
+  state.picks.unshift(p);
+  state.picks.length = Math.min(state.picks.length, MAX_PICKS);
+  renderPicks();
+}
+
+function renderPicks() {
+  const rows = state.picks.map((p) => {
+    const truth = p.truth || {};
+    const phases = (p.phases || []).map((ph) => `${ph.phase} ${fmt(ph.duration_s, 2, "s")}`).join(", ");
+    return el("tr", { dataset: { job: p.job_id, outcome: p.outcome } },
+      el("td", {}, p.job_id), el("td", {}, p.attempt), el("td", { class: `outcome outcome-${p.outcome}` }, p.outcome),
+      el("td", {}, p.produce || "-"), el("td", { class: "normal-err" }, fmt(truth.normal_err_deg, 1, "°")),
+      el("td", {}, fmt(p.cycle_s, 2, " s")), el("td", { class: "phases" }, phases));
+  });
+  $("pick-table").tBodies[0].replaceChildren(...rows);
+}
+
+// -- holders -------------------------------------------------------------------------------
+
+async function refreshHolders() {
+  let page;
+  try { page = await api("GET", "/holders"); } catch (err) { return; }
+  state.holders = page.data;
+  const rows = page.data.map((h) => el("tr", { dataset: { holder: h.id } },
+    el("td", {}, h.id), el("td", { class: "holder-point" }, h.p_base_g_star_m.map((v) => v.toFixed(3)).join(", ")),
+    el("td", {}, fmt(h.radius_m * 1000, 0, " mm")), el("td", { class: "holder-source" }, h.source),
+    el("td", {}, el("button", { type: "button", class: "teach", onclick: () => teach(h.id, h.radius_m) }, "Teach here"))));
+  $("holder-table").tBodies[0].replaceChildren(...rows);
+  const select = $("job-holder");
+  const current = select.value;
+  select.replaceChildren(...page.data.map((h) => el("option", { value: h.id }, h.id)));
+  if (page.data.some((h) => h.id === current)) select.value = current;
+}
+
+async function teach(id, radius) {
+  const token = tokenFor("teach");
+  if (!token) return showMessage("Teaching needs an operator token.", "error");
+  try {
+    const h = await api("POST", `/holders/${encodeURIComponent(id)}/teach`, { body: { radius_m: radius || 0.03 }, token });
+    showMessage(`Holder ${h.id} taught at ${h.p_base_g_star_m.map((v) => v.toFixed(3)).join(", ")} m.`);
+  } catch (err) {
+    showMessage(describeProblem(`teaching ${id}`, err), "error");
+  }
+  refreshHolders();
+}
+
+// -- live streams --------------------------------------------------------------------------
+
+class Stream {
+  constructor(name, url, onMessage) {
+    this.name = name;
+    this.url = url; // function: the URL for the next connection
+    this.onMessage = onMessage;
+    this.delay = BACKOFF_MIN_MS;
+    this.closed = false;
+    this.connected = false;
+    this.connect();
+  }
+
+  connect() {
+    if (this.closed) return;
+    const ws = new WebSocket(this.url());
+    this.ws = ws;
+    ws.onopen = () => {
+      this.connected = true;
+      this.delay = BACKOFF_MIN_MS;
+      updateConnection();
+    };
+    ws.onmessage = (ev) => this.onMessage(JSON.parse(ev.data));
+    ws.onclose = (ev) => {
+      this.connected = false;
+      if (this.closed) return;
+      const wait = this.delay;
+      this.delay = Math.min(this.delay * 2, BACKOFF_MAX_MS);
+      const why = ev.code === 1008 ? "token refused" : ev.reason || `code ${ev.code}`;
+      setConnection(`Connection lost (${this.name}: ${why}); reconnecting in ${(wait / 1000).toFixed(1)} s`, false);
+      this.timer = setTimeout(() => this.connect(), wait);
+    };
+  }
+
+  close() {
+    this.closed = true;
+    clearTimeout(this.timer);
+    if (this.ws) this.ws.close();
+  }
+}
+
+function wsUrl(path, params) {
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  const q = new URLSearchParams({ token: anyToken(), ...params });
+  return `${proto}//${location.host}${API}${path}?${q}`;
+}
+
+function updateConnection() {
+  const streams = Object.values(state.streams);
+  if (streams.length && streams.every((s) => s.connected)) setConnection("Live", true);
+}
+
+function onStatus(m) {
+  renderCell(m);
+  $("cell-tcp").textContent = m.p_base_co_m.map((v) => v.toFixed(3)).join(", ") + " m";
+  const now = performance.now();
+  state.statusTimes.push(now);
+  while (state.statusTimes.length && now - state.statusTimes[0] > 2000) state.statusTimes.shift();
+  $("status-rate").textContent = `status ${(state.statusTimes.length / 2).toFixed(0)} Hz`;
+}
+
+function onEvent(m) {
+  if (m.type === "gap") {
+    showMessage(`Events ${m.from_seq}–${m.to_seq} are no longer stored; showing what followed.`, "info");
+    return;
+  }
+  if (m.type !== "event") return;
+  if (m.seq <= state.lastSeq) return; // already seen (a replay overlapping what we had)
+  state.lastSeq = m.seq;
+  state.seqs.push(m.seq);
+  if (state.seqs.length > 1000) state.seqs.shift();
+  const d = m.data || {};
+  switch (m.kind) {
+    case "state":
+      renderCell({ state: d.state, phase: $("cell-phase").textContent, job_id: $("cell-job").textContent, reason: d.reason, allowed: d.allowed });
+      if (d.state === "Stopped" || d.state === "Aborted" || d.state === "Held") refreshCell();
+      break;
+    case "job":
+      refreshJobs();
+      refreshCell();
+      break;
+    case "pick":
+      addPick(d);
+      break;
+    case "holder":
+      refreshHolders();
+      break;
+    case "fault":
+      showMessage(`Fault: ${d.reason}`, "error");
+      break;
+    default:
+      break;
+  }
+}
+
+async function start() {
+  for (const s of Object.values(state.streams)) s.close();
+  const c = await refreshCell();
+  if (!c) return;
+  if (!state.started) {
+    state.lastSeq = Math.max(0, c.last_seq - 200); // replay the recent picks once
+    state.started = true;
+  }
+  await Promise.all([refreshJobs(), refreshHolders(), refreshScene()]);
+  state.streams = {
+    status: new Stream("status", () => wsUrl("/ws/status", {}), onStatus),
+    events: new Stream("events", () => wsUrl("/ws/events", { after_seq: String(state.lastSeq) }), onEvent),
+  };
+}
+
+async function refreshScene() {
+  let s;
+  try { s = await api("GET", "/scene"); } catch (err) { return; }
+  const frame = $("scene-frame");
+  if (s.running) {
+    $("scene-note").textContent = "Live 3-D scene (drag to orbit). Its side panel needs an operator token for commands.";
+    if (!frame.getAttribute("src")) frame.setAttribute("src", `${s.url}?hideViserLogo`);
+    frame.hidden = false;
+  } else {
+    $("scene-note").textContent = "The 3-D scene is not running (viewer.enabled is off or it failed to start).";
+    frame.hidden = true;
+  }
+}
+
+// -- wiring --------------------------------------------------------------------------------
+
+document.addEventListener("DOMContentLoaded", async () => {
+  $("login-form").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    const t = $("token").value.trim();
+    $("token").value = "";
+    if (t) login(t);
+  });
+  $("logout-button").addEventListener("click", logout);
+  $("job-form").addEventListener("submit", submitJob);
+  $("teach-form").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    const id = $("teach-id").value.trim();
+    if (id) teach(id, 0.03);
+  });
+  renderCommands();
+  renderRoles();
+  try {
+    const h = await fetch(`${API}/health`).then((r) => r.json());
+    $("cell-name").textContent = h.cell;
+  } catch (_) { /* shown by the streams */ }
+  if (anyToken()) start();
+});
+
+window.rogcell = { state, sendCommand, refreshCell };
