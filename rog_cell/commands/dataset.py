@@ -34,7 +34,7 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
         "--blur-ratio", type=float, default=0.5, help="blurred below this × recent median sharpness"
     )
     p.add_argument(
-        "--min-change", type=float, default=0.005, help="near-duplicate below this changed fraction"
+        "--min-change", type=float, default=0.002, help="near-duplicate below this changed fraction"
     )
     p.add_argument("--max-frames", type=int, default=None, help="stop after writing this many frames")
 

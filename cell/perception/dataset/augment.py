@@ -5,9 +5,11 @@ Each copy of a frame applies
 * **orientation** — one homography ``H`` (3×3, source pixels → copy pixels) composed of a rotation
   about the image centre (up to ``max_rotation_deg``), a scale, an optional horizontal flip and a
   small perspective (image corners moved by up to ``perspective`` of the image size); the image is
-  warped with ``H`` (bilinear; outside the source filled with the median border colour, i.e. more
-  backdrop), and every polygon's vertices are mapped with ``H`` (a homography keeps straight edges
-  straight), rasterised on the copy and traced again, which clips them to the image;
+  warped with ``H`` (bilinear), and every polygon's vertices are mapped with ``H`` (a homography
+  keeps straight edges straight) and clipped to the image; the area outside the source is filled
+  by replicating the source's edge pixels (a smooth continuation of the backdrop, no seam), or
+  with the median border colour when a polygon touches the image edge (replication would smear
+  the object outward, unlabelled);
 * **lighting** — gain (brightness), contrast about the mean, gamma, hue shift and saturation gain.
 
 Copies are ``<stem>_aug<k>`` beside their source (same split folder); ``DIR/augment.json`` records
@@ -29,7 +31,7 @@ from numpy.typing import NDArray
 from .errors import DatasetError
 from .image_files import read_rgb, write_rgb
 from .layout import augmented_stem, preview_path_for, require_items, source_stem
-from .polygons import Polygon, mask_to_polygons, polygons_to_mask, read_labels, write_labels
+from .polygons import Polygon, read_labels, write_labels
 from .progress import ProgressFn, StepSummary, no_progress
 
 __all__ = [
@@ -40,6 +42,8 @@ __all__ = [
     "apply_lighting",
     "warp_image",
     "warp_polygons",
+    "clip_polygon",
+    "touches_edge",
     "augment_folder",
     "MANIFEST",
 ]
@@ -144,9 +148,17 @@ def _border_colour(rgb: NDArray[np.uint8]) -> tuple[int, int, int]:
     return r, g, b
 
 
-def warp_image(rgb: NDArray[np.uint8], H: NDArray[np.float64]) -> NDArray[np.uint8]:
-    """Warp an RGB image with ``H`` (bilinear); uncovered pixels get the median border colour."""
+def warp_image(
+    rgb: NDArray[np.uint8], H: NDArray[np.float64], *, replicate: bool = True
+) -> NDArray[np.uint8]:
+    """Warp an RGB image with ``H`` (bilinear).
+
+    Uncovered pixels replicate the nearest source edge pixel (``replicate``) or get the median
+    border colour.
+    """
     h, w = rgb.shape[:2]
+    if replicate:
+        return cv2.warpPerspective(rgb, H, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return cv2.warpPerspective(
         rgb,
         H,
@@ -157,22 +169,59 @@ def warp_image(rgb: NDArray[np.uint8], H: NDArray[np.float64]) -> NDArray[np.uin
     )
 
 
+def touches_edge(polygons: list[Polygon], *, margin: float = 0.005) -> bool:
+    """Whether any polygon comes within ``margin`` (normalised) of the image edge."""
+    return any(p.xy.min() <= margin or p.xy.max() >= 1.0 - margin for p in polygons)
+
+
+def clip_polygon(xy: NDArray[np.float64], x_max: float, y_max: float) -> NDArray[np.float64]:
+    """Clip a polygon (N, 2) to the rectangle ``[0, x_max] × [0, y_max]`` (Sutherland–Hodgman).
+
+    Exact for any simple polygon; a concave one cut into pieces comes back as one polygon joined
+    by zero-area bridges along the rectangle's edge, which rasterise to nothing extra.
+    """
+    pts = [tuple(p) for p in np.asarray(xy, np.float64)]
+    for axis, limit, keep_below in ((0, 0.0, False), (0, x_max, True), (1, 0.0, False), (1, y_max, True)):
+        if not pts:
+            break
+
+        def inside(
+            p: tuple[float, ...], axis: int = axis, limit: float = limit, below: bool = keep_below
+        ) -> bool:
+            return p[axis] <= limit if below else p[axis] >= limit
+
+        out: list[tuple[float, ...]] = []
+        for i, cur in enumerate(pts):
+            prev = pts[i - 1]
+            if inside(cur) != inside(prev):
+                t = (limit - prev[axis]) / (cur[axis] - prev[axis])
+                out.append(tuple(prev[k] + t * (cur[k] - prev[k]) for k in range(2)))
+            if inside(cur):
+                out.append(cur)
+        pts = out
+    return np.asarray(pts, np.float64).reshape(-1, 2)
+
+
+def _area(xy: NDArray[np.float64]) -> float:
+    x, y = xy[:, 0], xy[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
 def warp_polygons(
-    polygons: list[Polygon], H: NDArray[np.float64], width: int, height: int, *, min_area_px: float = 10.0
+    polygons: list[Polygon], H: NDArray[np.float64], width: int, height: int, *, min_area_px: float = 4.0
 ) -> list[Polygon]:
     """Map polygons of a ``width × height`` image with ``H`` and clip them to the image.
 
-    Each polygon's vertices are transformed exactly, rasterised on the output image and traced
-    again; a polygon pushed out of the image disappears, one cut by the edge may become several.
+    Vertices are transformed exactly (a homography keeps straight edges straight) and clipped to
+    the image rectangle (:func:`clip_polygon`); polygons left with less than ``min_area_px`` of
+    area (pushed out of the image) disappear.
     """
     out: list[Polygon] = []
     for p in polygons:
         xy = cv2.perspectiveTransform(p.pixels(width, height).reshape(-1, 1, 2), H).reshape(-1, 2)
-        mask = polygons_to_mask([xy], (height, width))
-        out += [
-            Polygon.from_pixels(p.cls, q, width, height)
-            for q in mask_to_polygons(mask, min_area_px=min_area_px)
-        ]
+        clipped = clip_polygon(xy, width - 1.0, height - 1.0)
+        if len(clipped) >= 3 and _area(clipped) >= min_area_px:
+            out.append(Polygon.from_pixels(p.cls, clipped, width, height))
     return out
 
 
@@ -222,6 +271,7 @@ def augment_folder(
         summary.add("source frames")
         rgb = read_rgb(item.image)
         h, w = rgb.shape[:2]
+        edge = touches_edge(polys)
         for k in range(1, copies + 1):
             rng = np.random.default_rng([seed, zlib.crc32(item.stem.encode()), k])
             aug = draw_augmentation(rng, w, h, opts)
@@ -229,7 +279,7 @@ def augment_folder(
             if not new:
                 summary.skip("all polygons left the image")
                 continue
-            out_img = apply_lighting(warp_image(rgb, aug.H), aug.lighting)
+            out_img = apply_lighting(warp_image(rgb, aug.H, replicate=not edge), aug.lighting)
             stem = augmented_stem(item.stem, k)
             image_path = item.image.with_name(stem + item.image.suffix)
             write_rgb(image_path, out_img)

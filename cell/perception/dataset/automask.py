@@ -3,7 +3,9 @@
 Per frame (RGB, any size):
 
 1. **Features** per pixel: the chromaticity ``r = R/(R+G+B)``, ``g = G/(R+G+B)`` (unchanged by
-   shading, vignetting and soft shadows) and the log brightness ``log((R+G+B)/3 + 8)``.
+   shading, vignetting and soft shadows) and the log brightness ``log((R+G+B)/3)`` relative to the
+   image's illumination field (a wide median of it), so vignetting and lighting gradients across
+   the backdrop cancel.
 2. **Backdrop model.** The starting colour is the named backdrop's (``green``, ``blue``,
    ``white``, ``black`` or ``R,G,B``) or, for ``auto``, the median of a border band
    (:data:`BORDER_FRACTION` of the shorter side). The half of the border pixels nearest to it are
@@ -20,6 +22,11 @@ Per frame (RGB, any size):
 5. **Morphology**: an opening removes speckle, a closing bridges small gaps (kernels scale with
    the image), components below ``keep_ratio`` × the largest (or ``min_area_frac`` of the image)
    are dropped and holes are filled.
+6. **Edge placement.** Video codecs store colour at half resolution (4:2:0), which smears the
+   object's chromaticity a few pixels into the backdrop, so a fixed threshold grows a halo.
+   Within :data:`EDGE_BAND_PX` of each component's edge a pixel is re-decided by where its
+   features lie between the backdrop model and the component's interior colour (median of the
+   eroded component): foreground when more than halfway (the edge of a symmetric blur).
 
 Each remaining component becomes one ``body`` polygon. Root polygons already in the label file
 are kept, so automask can be rerun after ``import-roots``.
@@ -47,6 +54,9 @@ __all__ = [
     "AutomaskOptions",
     "parse_backdrop",
     "fit_backdrop",
+    "spread_floor",
+    "features",
+    "illumination",
     "backdrop_distance",
     "body_mask",
     "draw_preview",
@@ -66,9 +76,15 @@ LIGHTNESS_WEIGHT = 0.5
 DARKER_WEIGHT = 0.1
 """The same for pixels darker than the backdrop: a cast shadow only darkens the backdrop (an
 oblique light's hard shadow, 30 % brightness, stays below the low threshold)."""
-SPREAD_FLOOR = np.array([0.004, 0.004, 0.02], np.float32)
+SPREAD_FLOOR = np.array([0.004, 0.004, 0.05], np.float32)
 """Smallest per-channel spread of the backdrop model (chromaticity r, g; log brightness)."""
+EDGE_BAND_PX = 3
+"""Half-width of the band around each component's edge that step 6 re-decides (pixels)."""
 BRIGHTNESS_OFFSET = 2.0
+NOISE_LEVELS = 4.0
+"""Noise of one 8-bit channel (sensor and compression), levels: sets the chromaticity spread floor."""
+ILLUMINATION_KERNEL_FRAC = 0.45
+"""Median kernel of the illumination field, fraction of the image width."""
 """Added to the mean 8-bit level before the log (keeps dark pixels' features finite and calm)."""
 
 
@@ -144,14 +160,34 @@ def parse_backdrop(spec: str) -> Backdrop:
     return Backdrop(spec, (r, g, b))
 
 
+def illumination(log_brightness: NDArray[np.float32]) -> NDArray[np.float32]:
+    """The slowly varying part of a log-brightness image (vignetting, lighting gradients).
+
+    A median over :data:`ILLUMINATION_KERNEL_FRAC` of the image width, computed on an 80-pixel-wide
+    copy and upsampled: objects smaller than about half the kernel leave it unchanged.
+    """
+    h, w = log_brightness.shape
+    small_w = min(80, w)
+    small_h = max(1, round(h * small_w / w))
+    lo, hi = float(log_brightness.min()), float(log_brightness.max())
+    span = max(hi - lo, 1e-6)
+    q = np.round((log_brightness - lo) * (255.0 / span)).astype(np.uint8)
+    small = cv2.resize(q, (small_w, small_h), interpolation=cv2.INTER_AREA)
+    k = max(3, int(ILLUMINATION_KERNEL_FRAC * small_w) | 1)
+    field = cv2.resize(cv2.medianBlur(small, k), (w, h), interpolation=cv2.INTER_LINEAR)
+    return (field.astype(np.float32) * np.float32(span / 255.0) + np.float32(lo)).astype(np.float32)
+
+
 def features(rgb: NDArray[np.uint8]) -> NDArray[np.float32]:
-    """(H, W, 3) float32 per-pixel features: chromaticity r, g and log brightness (step 1)."""
+    """(H, W, 3) float32 per-pixel features (step 1): chromaticity r, g and the log brightness
+    relative to the illumination field (:func:`illumination`; images under 16 px: absolute)."""
     c = rgb.astype(np.float32)
     total = c.sum(axis=2) + np.float32(3.0 * BRIGHTNESS_OFFSET)
     out = np.empty(c.shape, np.float32)
     out[..., 0] = (c[..., 0] + np.float32(BRIGHTNESS_OFFSET)) / total
     out[..., 1] = (c[..., 1] + np.float32(BRIGHTNESS_OFFSET)) / total
-    out[..., 2] = np.log(total * np.float32(1.0 / 3.0))
+    log_b = np.log(total * np.float32(1.0 / 3.0))
+    out[..., 2] = log_b - illumination(log_b) if min(c.shape[:2]) >= 16 else log_b
     return out
 
 
@@ -162,30 +198,48 @@ def _border(h: int, w: int) -> NDArray[np.bool_]:
     return m
 
 
-def _robust_model(px: NDArray[np.float32]) -> BackdropModel:
+def _robust_model(px: NDArray[np.float32], floor: NDArray[np.float32]) -> BackdropModel:
     centre = np.median(px, axis=0)
-    spread = np.maximum(1.4826 * np.median(np.abs(px - centre), axis=0), SPREAD_FLOOR)
+    spread = np.maximum(1.4826 * np.median(np.abs(px - centre), axis=0), floor)
     return BackdropModel(centre=centre.astype(np.float32), spread=spread.astype(np.float32))
 
 
-def fit_backdrop(feat: NDArray[np.float32], backdrop: Backdrop) -> BackdropModel:
-    """The first backdrop model from the border band of a feature image (step 2 above)."""
+def spread_floor(rgb_sum: float) -> NDArray[np.float32]:
+    """Smallest spread of the backdrop model for a backdrop of mean ``R+G+B`` = ``rgb_sum``.
+
+    Chromaticity noise grows as the backdrop darkens: :data:`NOISE_LEVELS` of noise on one channel
+    moves ``r`` or ``g`` by about ``NOISE_LEVELS / (R+G+B)``.
+    """
+    chroma = max(float(SPREAD_FLOOR[0]), NOISE_LEVELS / max(rgb_sum, 1.0))
+    return np.array([chroma, chroma, SPREAD_FLOOR[2]], np.float32)
+
+
+def fit_backdrop(
+    feat: NDArray[np.float32], backdrop: Backdrop, floor: NDArray[np.float32] | None = None
+) -> BackdropModel:
+    """The first backdrop model from the border band of a feature image (step 2 above).
+
+    Args:
+        feat: features (:func:`features`).
+        backdrop: the backdrop specification.
+        floor: smallest spreads (default :data:`SPREAD_FLOOR`; see :func:`spread_floor`).
+    """
+    floor = SPREAD_FLOOR if floor is None else floor
     h, w = feat.shape[:2]
     px = feat[_border(h, w)]
     if backdrop.rgb is None:
         start = np.median(px, axis=0)
     else:
         start = features(np.array([[backdrop.rgb]], np.uint8))[0, 0]
-    scale = np.array([1.0, 1.0, LIGHTNESS_WEIGHT], np.float32) / SPREAD_FLOOR
+        start[2] = np.median(px[:, 2])  # the nominal colour says nothing about the exposure
+    scale = np.array([1.0, 1.0, LIGHTNESS_WEIGHT], np.float32) / floor
     d = np.linalg.norm((px - start) * scale, axis=1)
-    return _robust_model(px[d <= np.median(d)])
+    return _robust_model(px[d <= np.median(d)], floor)
 
 
 def backdrop_distance(feat: NDArray[np.float32], model: BackdropModel) -> NDArray[np.float32]:
     """Per-pixel distance to the backdrop model, in spread units (step 3 above)."""
-    z = (feat - model.centre) / model.spread
-    z[..., 2] *= np.where(z[..., 2] > 0, np.float32(LIGHTNESS_WEIGHT), np.float32(DARKER_WEIGHT))
-    return np.linalg.norm(z, axis=2).astype(np.float32)
+    return np.linalg.norm(_scaled(feat, model), axis=2).astype(np.float32)
 
 
 def _kernel(size: int) -> NDArray[np.uint8]:
@@ -227,6 +281,41 @@ def _clean(mask: NDArray[np.uint8], opts: AutomaskOptions) -> NDArray[np.uint8]:
     return _fill_holes(keep[lab_cc])
 
 
+def _scaled(feat: NDArray[np.float32], model: BackdropModel) -> NDArray[np.float32]:
+    """Features relative to the backdrop, per channel in spread units (brightness weighted)."""
+    z = (feat - model.centre) / model.spread
+    z[..., 2] *= np.where(z[..., 2] > 0, np.float32(LIGHTNESS_WEIGHT), np.float32(DARKER_WEIGHT))
+    return z
+
+
+def _place_edges(mask: NDArray[np.uint8], z: NDArray[np.float32]) -> NDArray[np.uint8]:
+    """Step 6: re-decide the pixels near each component's edge by the halfway rule."""
+    h, w = mask.shape
+    n, lab_cc, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    out = mask.copy()
+    band_k = _kernel(2 * EDGE_BAND_PX + 1)
+    inner_k = _kernel(4 * EDGE_BAND_PX + 1)
+    for k in range(1, n):
+        x, y, bw, bh = stats[k, :4]
+        m = EDGE_BAND_PX + 1
+        x0, y0, x1, y1 = max(x - m, 0), max(y - m, 0), min(x + bw + m, w), min(y + bh + m, h)
+        comp = (lab_cc[y0:y1, x0:x1] == k).astype(np.uint8)
+        interior = cv2.erode(comp, inner_k).astype(bool)
+        if np.count_nonzero(interior) < 30:
+            continue
+        zc = z[y0:y1, x0:x1]
+        colour = np.median(zc[interior], axis=0)
+        norm2 = float(colour @ colour)
+        if norm2 < 1e-6:
+            continue
+        band = cv2.dilate(comp, band_k).astype(bool) & ~cv2.erode(comp, band_k).astype(bool)
+        band &= (lab_cc[y0:y1, x0:x1] == 0) | (lab_cc[y0:y1, x0:x1] == k)
+        alpha = (zc[band] @ colour) / norm2
+        sub = out[y0:y1, x0:x1]
+        sub[band] = (alpha > 0.5).astype(np.uint8)
+    return out
+
+
 def body_mask(
     rgb: NDArray[np.uint8], backdrop: Backdrop, options: AutomaskOptions | None = None
 ) -> tuple[NDArray[np.bool_], BackdropModel]:
@@ -245,13 +334,15 @@ def body_mask(
         raise DatasetError(f"automask: expected (H, W, 3) uint8 RGB, got {rgb.dtype} {rgb.shape}")
     h, w = rgb.shape[:2]
     feat = features(rgb)
-    model = fit_backdrop(feat, backdrop)
+    floor = spread_floor(float(rgb[_border(h, w)].astype(np.float32).sum(axis=1).mean()))
+    model = fit_backdrop(feat, backdrop, floor)
     first = _clean(_hysteresis(backdrop_distance(feat, model), opts.low, opts.high), opts)
     margin = max(3, min(h, w) // 40)
     outside = cv2.dilate(first, _kernel(2 * margin + 1)) == 0
     if np.count_nonzero(outside) >= 0.1 * h * w:
-        model = _robust_model(feat[outside])
+        model = _robust_model(feat[outside], floor)
     mask = _clean(_hysteresis(backdrop_distance(feat, model), opts.low, opts.high), opts)
+    mask = _fill_holes(_place_edges(mask, _scaled(feat, model)))
     return mask.astype(bool), model
 
 

@@ -6,7 +6,7 @@ frame rate), or every frame. Each sampled frame is then
 * **blurred** when its sharpness (variance of the Laplacian of the grey image) is below
   ``blur_ratio`` × the median sharpness of the last :data:`SHARPNESS_WINDOW` sampled frames
   (relative, so it works for any scene and camera), or below ``min_sharpness``;
-* a **near-duplicate** when, on a 64-pixel-wide grey thumbnail, fewer than ``min_change`` of the
+* a **near-duplicate** when, on a 160-pixel-wide grey thumbnail, fewer than ``min_change`` of the
   pixels differ by more than :data:`CHANGE_LEVEL` grey levels from the last frame kept.
 
 Kept frames are written as ``DIR/images/<video stem>_<frame index>.png`` (the index is the frame's
@@ -31,9 +31,9 @@ __all__ = ["ExtractOptions", "extract_frames", "sharpness", "thumbnail", "change
 
 SHARPNESS_WINDOW = 25
 """Sampled frames in the running median of sharpness."""
-CHANGE_LEVEL = 12.0
+CHANGE_LEVEL = 10.0
 """Grey-level difference (0..255) that counts a thumbnail pixel as changed."""
-THUMB_WIDTH = 64
+THUMB_WIDTH = 160
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,7 +53,7 @@ class ExtractOptions:
     fps: float | None = None
     blur_ratio: float = 0.5
     min_sharpness: float = 0.0
-    min_change: float = 0.005
+    min_change: float = 0.002
     max_frames: int | None = None
 
     def __post_init__(self) -> None:
@@ -75,7 +75,7 @@ def sharpness(grey: NDArray[np.uint8]) -> float:
 
 
 def thumbnail(grey: NDArray[np.uint8]) -> NDArray[np.float32]:
-    """A 64-pixel-wide float32 grey thumbnail (area averaging)."""
+    """A 160-pixel-wide float32 grey thumbnail (area averaging)."""
     h, w = grey.shape
     th = max(1, round(h * THUMB_WIDTH / w))
     return cv2.resize(grey, (THUMB_WIDTH, th), interpolation=cv2.INTER_AREA).astype(np.float32)
