@@ -52,6 +52,8 @@ BODY_CENTROID_MAX_POINTS: Final = 4000
 """Body masks are subsampled to about this many pixels for the body centroid."""
 ROOT_TOUCH_PX: Final = 2
 """A root touching the body within this many pixels counts as intersecting it."""
+_BODY_PRIOR_MAX_RMS_FRACTION: Final = 0.15
+"""A body whose sphere fit leaves more RMS residual than this fraction of its radius gets no prior."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -405,7 +407,9 @@ def perceive(
             body_fit = fit_body(body_pts.points_ca)
         except BodyFitError:
             body_fit = None
-        if body_fit is not None:
+        # A body that is not one round produce (two merged in clutter, a bad mask) gives no
+        # prior: its sphere fit leaves large residuals.
+        if body_fit is not None and body_fit.rms_m <= _BODY_PRIOR_MAX_RMS_FRACTION * body_fit.radius_m:
             used = root_pts.points_ca[fit.inliers]
             var_plane = plane_normal_variance(used, c_ca, n_ca, float(fit.singular_values[1]))
             # Seen obliquely, only part of the root is visible and its centroid slides toward the

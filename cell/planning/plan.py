@@ -309,6 +309,20 @@ class Planner:
         travel = np.abs(ik1.q - q0) + np.abs(ik5.q - ik1.q)
         return float(np.max(travel / self.joint_limits.velocity))
 
+    def _place_upward(
+        self, candidate: GraspCandidate, n_base: NDArray[np.float64], R_taught_g: NDArray[np.float64]
+    ) -> str | None:
+        """Why ``candidate`` cannot place root-down without the gripper pointing up, or ``None``.
+
+        Placement feasibility depends only on the grasp: where z_g ends once n_g points down.
+        """
+        n_g = root_in_gripper(candidate.T_base_g[:3, :3], n_base)
+        R_place = next(placement_rotations(R_taught_g, n_g, (0.0,)))[1]
+        elevation = math.degrees(place_elevation(R_place))
+        if elevation > self.planning.max_place_elevation_deg + 1e-6:
+            return f"gripper would point {elevation:.0f}° up at the holder"
+        return None
+
     def _checked_in_order(
         self,
         target: PickTarget,
@@ -330,6 +344,12 @@ class Planner:
         for _, members in itertools.groupby(candidates, key=lambda c: (c.mode, c.group)):
             passing: list[tuple[GraspCandidate, GraspCheck]] = []
             for c in members:
+                # Cheapest first: where the approach axis ends once the root points down depends
+                # only on the grasp orientation.
+                upward = self._place_upward(c, target.n_base, R_taught_g)
+                if upward is not None:
+                    rejections.append(Rejection(c.label, "placement", "place_upward", upward))
+                    continue
                 check = check_grasp(c, target, body, profile, self.planning, self.stroke_m)
                 if check.ok:
                     passing.append((c, check))
@@ -434,13 +454,6 @@ class Planner:
         T_g2 = candidate.T_base_g
         z_g = T_g2[:3, 2]
         n_g = root_in_gripper(T_g2[:3, :3], target.n_base)
-
-        # Placement feasibility depends only on the grasp: where z_g ends once n_g points down.
-        elevation = math.degrees(place_elevation(next(placement_rotations(R_taught_g, n_g, (0.0,)))[1]))
-        if elevation > planning.max_place_elevation_deg + 1e-6:
-            raise _Reject(
-                "placement", "place_upward", f"gripper would point {elevation:.0f}° up at the holder"
-            )
 
         wp1 = self._ik("wp1", _shifted(T_g2, -planning.approach_distance_m * z_g), q_start)
         wp2 = self._ik("wp2", T_g2, wp1.q)
