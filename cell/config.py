@@ -385,6 +385,9 @@ class FingerGeometryConfig(_Strict):
     """From the gripper body to the fingertip along z_g."""
     body_radius_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.045
     """Radius of the gripper body (a cylinder behind the fingers, along z_g)."""
+    preshape_margin_m: Annotated[float, Field(ge=0.002, le=0.05)] = 0.006
+    """The fingers open this much wider than the produce for the approach, grasp and release
+    (the finger-volume checks use this opening, not the full stroke)."""
 
 
 class HolderConfig(_Strict):
@@ -421,7 +424,7 @@ class PlanningConfig(_Strict):
     top_down_yaws_deg: tuple[Finite, ...] = (0.0, 180.0, 30.0, -30.0, 60.0, -60.0, 90.0)
     """Wrist yaws tried for top-down candidates, relative to the closing axis ⟂ the root's
     horizontal direction."""
-    side_rolls_deg: tuple[Finite, ...] = (0.0, 20.0, -20.0, 40.0, -40.0)
+    side_rolls_deg: tuple[Finite, ...] = (0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0, 90.0, -90.0)
     """Side approaches perpendicular to n: rotations about n away from the steepest one."""
     place_yaws_deg: tuple[Finite, ...] = (0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 180.0)
     """Free rotations about vertical tried at the holder, from the taught orientation."""

@@ -42,8 +42,10 @@ _MOTION_TIMEOUT_MARGIN_S = 5.0
 _OBSTACLE_MIN_HEIGHT_M = 0.006
 _OBSTACLE_STRIDE = 3
 _MAX_BODY_POINTS = 600
-_PRESHAPE_MARGIN_M = 0.010
-"""The fingers open this much wider than the produce for the grasp and the release."""
+_MAX_PRODUCE_PER_CAPTURE = 4
+"""How many produce of one capture are tried before the pick reports a planning failure."""
+_OBSTACLE_WINDOW_M = 0.06
+"""Neighbour points are gathered this far (at the body's depth) around the chosen body."""
 
 
 class PickInterrupted(Exception):  # noqa: N818 - a control-flow signal, not an error
@@ -76,6 +78,21 @@ class PickContext:
     charge that computation its real duration on the simulated clock."""
     excluded_px: list[NDArray[np.float64]] = field(default_factory=list)
     """Image positions (u, v) of produce that could not be planned (skipped until the table changes)."""
+
+
+class _CachedSegmenter:
+    """Segments each frame once (keyed on the image array), for retries on the same capture."""
+
+    def __init__(self, inner: Segmenter) -> None:
+        self._inner = inner
+        self._key: int | None = None
+        self._instances: list[Instance] = []
+
+    def segment(self, rgb: NDArray[np.uint8], depth_m: NDArray[np.float32]) -> list[Instance]:
+        if self._key != id(rgb):
+            self._instances = self._inner.segment(rgb, depth_m)
+            self._key = id(rgb)
+        return list(self._instances)
 
 
 class _ExcludingSegmenter:
@@ -188,7 +205,18 @@ class PickRunner:
         obstacles = np.zeros((0, 3))
         if result.body_mask is not None:
             cfg = self.ctx.config.perception
-            others = ~_dilate(result.body_mask, 3)
+            # Neighbours matter only near the grasp: look in a window around the body that
+            # spans the finger volume and the approach (a few centimetres) at its depth.
+            vs, us = np.nonzero(result.body_mask)
+            z = float(np.median(frame.depth_m[vs, us][frame.depth_m[vs, us] > 0])) if vs.size else 0.3
+            margin = int(frame.intrinsics.fx * _OBSTACLE_WINDOW_M / max(z, 0.05))
+            h, w = result.body_mask.shape
+            window = np.zeros((h, w), bool)
+            window[
+                max(vs.min() - margin, 0) : vs.max() + margin + 1,
+                max(us.min() - margin, 0) : us.max() + margin + 1,
+            ] = True
+            others = window & ~_dilate(result.body_mask, 3)
             pts = backproject_mask(
                 frame.depth_m,
                 others,
@@ -231,40 +259,57 @@ class PickRunner:
         T_co_ca = ctx.model.T_co_ca if ctx.camera_mount is None else ctx.camera_mount.T_co_ca
         T_base_ca = fk_flange(ctx.model, ctx.robot.state().q) @ T_co_ca
         inner = ctx.segmenter if ctx.segmenter is not None else TruthSegmenter.for_frame(frame)
-        segmenter = _ExcludingSegmenter(inner, ctx.excluded_px)
-        with ctx.compute():
-            result = perceive(
-                frame, segmenter, produce=produce, T_base_ca=T_base_ca, cfg=ctx.config.perception
+        cached = _CachedSegmenter(inner)  # the frame is segmented once, whatever is retried
+        skipped: list[dict[str, Any]] = []
+        plan: Plan | PlanFailure | None = None
+        for _ in range(_MAX_PRODUCE_PER_CAPTURE):
+            # A produce that cannot be grasped is skipped for the next one in the same frame.
+            segmenter = _ExcludingSegmenter(cached, ctx.excluded_px)
+            with ctx.compute():
+                result = perceive(
+                    frame, segmenter, produce=produce, T_base_ca=T_base_ca, cfg=ctx.config.perception
+                )
+            self.frame, self.perception = frame, result
+            if self._on_perceived is not None:
+                self._on_perceived(frame, result)
+            record.perception = result.to_json()
+            if ctx.truth_hook is not None:
+                record.truth = ctx.truth_hook(frame, result)
+            if result.status != "ok":
+                break
+            record.produce = result.produce
+            t_plan = time.perf_counter()
+            with ctx.compute():
+                target = self._target(result, frame, T_base_ca)
+                plan = planner.plan_pick(target, holder_id, T_base_co_star, q_start=ctx.robot.state().q)
+            record.perception["plan_ms"] = (time.perf_counter() - t_plan) * 1e3
+            if isinstance(plan, Plan):
+                break
+            skipped.append(
+                {
+                    "reason": plan.reason,
+                    "detail": plan.detail,
+                    "rejections": [r.__dict__ for r in plan.rejections],
+                }
             )
-        self.frame, self.perception = frame, result
-        if self._on_perceived is not None:
-            self._on_perceived(frame, result)
-        record.perception = result.to_json()
-        if ctx.truth_hook is not None:
-            record.truth = ctx.truth_hook(frame, result)
-        if result.status != "ok":
-            self._end(record)
-            record.outcome = PickOutcome(result.status)
-            record.reason = result.reason
-            record.cycle_s = ctx.clock() - t_start
-            return record
-        record.produce = result.produce
-
-        t_plan = time.perf_counter()
-        with ctx.compute():
-            target = self._target(result, frame, T_base_ca)
-            plan = planner.plan_pick(target, holder_id, T_base_co_star, q_start=ctx.robot.state().q)
-        record.perception["plan_ms"] = (time.perf_counter() - t_plan) * 1e3
-        if isinstance(plan, PlanFailure):
-            self._end(record)
-            record.outcome = PickOutcome.PLAN_FAILED
-            record.reason = f"{plan.reason}: {plan.detail}"
-            record.plan = {"rejections": [r.__dict__ for r in plan.rejections], "plan_ms": plan.plan_ms}
-            record.cycle_s = ctx.clock() - t_start
             if result.body_mask is not None:
                 vs, us = np.nonzero(result.body_mask)
                 ctx.excluded_px.append(np.array([us.mean(), vs.mean()]))
+
+        if not isinstance(plan, Plan):
+            self._end(record)
+            record.cycle_s = ctx.clock() - t_start
+            if skipped:  # every produce found was rejected by the planner
+                last = skipped[-1]
+                record.outcome = PickOutcome.PLAN_FAILED
+                record.reason = f"{last['reason']}: {last['detail']} ({len(skipped)} produce tried)"
+                record.plan = {"rejections": last["rejections"], "skipped": skipped}
+            else:
+                record.outcome = PickOutcome(result.status)
+                record.reason = result.reason
             return record
+        if skipped:
+            record.perception["skipped_produce"] = skipped
         self.plan = plan
         record.plan = plan.summary()
         profile = plan.profile
@@ -272,7 +317,7 @@ class PickRunner:
         # Pre-shape the fingers a little wider than the produce while the arm approaches (the
         # checks cleared the full stroke, so any narrower opening is clear too).
         stroke = ctx.gripper.stroke_m
-        opening = min(stroke, plan.grasp_width_m + _PRESHAPE_MARGIN_M)
+        opening = min(stroke, plan.grasp_width_m + ctx.config.planning.fingers.preshape_margin_m)
         first = True
         for seg in plan.segments:
             self._begin(record, PickPhase(seg.phase), **({"plan": plan} if first else {}))

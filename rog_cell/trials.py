@@ -159,13 +159,20 @@ async def _run(
             if ctl.state is State.ABORTED:
                 await ctl.command(Command.CLEAR)
                 await _wait(lambda: ctl.state is State.STOPPED, 30.0)
+            # One trial is one job of one pick: it may take several attempts (a produce skipped,
+            # a missed grasp); the cycle time is the device time of all of them.
             new = ctl.records[n_before:]
-            record = new[0] if new else None
-            if record is not None and record.outcome is PickOutcome.SUCCESS:
+            record = new[-1] if new else None
+            success = next((r for r in new if r.outcome is PickOutcome.SUCCESS), None)
+            if success is not None:
                 summary.successes += 1
-                if record.cycle_s is not None:
-                    summary.cycles_s.append(record.cycle_s)
+                summary.cycles_s.append(sum(r.cycle_s or 0.0 for r in new))
+                record = success
             elif record is not None:
+                # The informative failure: a starved cell (nothing left to try) follows the
+                # attempt that says why the produce could not be picked.
+                telling = [r for r in new if r.outcome is not PickOutcome.NO_PRODUCE] or new
+                record = telling[0]
                 summary.failures[_failure_key(record)] += 1
             else:
                 summary.failures["no_record"] += 1

@@ -324,3 +324,118 @@ def test_split_keeps_copies_with_their_frame(run: Run) -> None:
     n_val = sum(s == {"val"} for s in sides.values())
     assert n_val == round(0.25 * len(sides))
     assert (run.root / data["train"]).is_dir() and (run.root / data["val"]).is_dir()
+
+
+def test_short_fine_tune_lowers_the_loss(run: Run) -> None:
+    import torch
+
+    from rog_cell.cell.perception.builtin_segmenter import DEFAULT_WEIGHTS, load_checkpoint
+    from rog_cell.cell.perception.dataset.finetune import FinetuneOptions, finetune
+    from rog_cell.cell.perception.dataset.training_data import DEPTH_ABSENT
+
+    torch.set_num_threads(2)
+    net, _ = load_checkpoint(DEFAULT_WEIGHTS)
+    lines: list[str] = []
+    opts = FinetuneOptions(epochs=4, batch_size=8, lr=2e-3, input_size=(128, 96), seed=0, render_scenes=2)
+    result = finetune(run.root / "data.yaml", opts, init=net, log=lines.append)
+    losses = [row["loss"] for row in result.history]
+    assert len(losses) == 4 and losses[-1] < losses[0], losses
+    assert all("val_iou_root" in row for row in result.history)
+    assert sum(ln.startswith("epoch ") for ln in lines) == 4 and "val IoU body" in lines[-1]
+    assert any(ln.startswith("rendered 2 table scenes (depth absent)") for ln in lines)
+    meta = result.meta
+    assert (meta.input_width, meta.input_height) == (128, 96)
+    assert meta.extra["depth_input"] == DEPTH_ABSENT and meta.extra["produce"] == ["tomato"]
+    assert meta.extra["render_scenes"] == 2 and meta.extra["train_images"] > 2
+    assert len(meta.extra["history"]) == 4
+
+
+def test_train_segmenter_cli_fine_tunes_and_the_config_loads_it(
+    run: Run, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from rog_cell.cell.config import SegmenterConfig
+    from rog_cell.cell.perception.builtin_segmenter import BuiltinSegmenter
+    from rog_cell.cell.perception.segmentation import make_segmenter
+
+    # A small subset through list files (the other form of a YOLO split entry).
+    train = sorted((run.root / "images" / "train").glob("*.png"))[:4]
+    val = sorted((run.root / "images" / "val").glob("*.png"))[:2]
+    (tmp_path / "train.txt").write_text("".join(f"{p}\n" for p in train))
+    (tmp_path / "val.txt").write_text("".join(f"{p}\n" for p in val))
+    data = tmp_path / "data.yaml"
+    data.write_text(
+        yaml.safe_dump(
+            {"path": str(tmp_path), "train": "train.txt", "val": "val.txt", "names": {0: "body", 1: "root"}}
+        )
+    )
+    argv = [
+        "train-segmenter",
+        "--data",
+        str(data),
+        "--epochs",
+        "1",
+        "--batch-size",
+        "4",
+        "--mix-scenes",
+        "0",
+        "--out",
+        "w.pt",
+    ]
+    assert main(argv) == 2
+    assert "no 'produce' key" in capsys.readouterr().err
+    out = tmp_path / "w.pt"
+    assert main([*argv[:-1], str(out), "--produce", "onion"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].startswith("dataset ") and lines[1].startswith("epoch 1/1") and "val IoU body" in lines[1]
+    summary = json.loads(lines[-1])
+    assert summary["out"] == str(out) and 0.0 <= summary["val_iou_root"] <= 1.0
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert (
+        meta["depth_input"] == "absent"
+        and meta["produce"] == ["onion"]
+        and meta["init"].endswith("root_seg.pt")
+    )
+
+    seg = make_segmenter(SegmenterConfig(weights="w.pt"), base_dir=str(tmp_path))
+    assert isinstance(seg, BuiltinSegmenter) and not seg.uses_depth
+    assert BuiltinSegmenter.load().uses_depth
+    rgb = read_rgb(val[0])
+    noisy = np.random.default_rng(0).uniform(0.1, 0.4, rgb.shape[:2]).astype(np.float32)
+    a = seg.predict_logits(rgb, noisy)
+    b = seg.predict_logits(rgb, np.zeros(rgb.shape[:2], np.float32))
+    assert np.array_equal(a, b), "a depth-absent checkpoint ignores the camera depth"
+
+    assert main(["train-segmenter", "--data", str(tmp_path / "none.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "data file not found" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("kind", "backdrop", "ring_light"),
+    [
+        ("onion", (0, 71, 187), True),
+        ("onion", (15, 15, 15), False),
+        ("tomato", (0, 177, 64), False),
+        ("tomato", (240, 240, 240), False),
+    ],
+)
+def test_automask_other_backdrops_and_hard_shadows(
+    kind: str, backdrop: tuple[int, int, int], ring_light: bool, tmp_path: Path
+) -> None:
+    """Blue and black backdrops, onions, and an oblique light casting hard shadows, after MJPG."""
+    frames = render_turntable(
+        kind=kind,
+        backdrop_rgb=backdrop,
+        n_frames=3,
+        size=(W, H),
+        distance_m=0.1,
+        light_from_camera=ring_light,
+        seed=11,
+    )
+    write_video(tmp_path / "v.avi", [f.rgb for f in frames])
+    cap = cv2.VideoCapture(str(tmp_path / "v.avi"))
+    for f in frames:
+        ok, bgr = cap.read()
+        assert ok
+        mask, _ = body_mask(np.ascontiguousarray(bgr[:, :, ::-1]), parse_backdrop("auto"))
+        assert _iou(mask, f.body) >= 0.93

@@ -463,9 +463,18 @@ class BuiltinSegmenter:
         """Network input ``(width, height)``, pixels."""
         return self.meta.input_width, self.meta.input_height
 
+    @property
+    def uses_depth(self) -> bool:
+        """False for a checkpoint trained without depth (``depth_input: "absent"`` in its metadata,
+        e.g. fine-tuned on video frames by ``train-segmenter --data``): it is fed absent depth."""
+        return self.meta.extra.get("depth_input") != "absent"
+
     @torch.inference_mode()
     def predict_logits(self, rgb: NDArray[np.uint8], depth_m: NDArray[np.floating]) -> NDArray[np.float32]:
         """Network logits for one frame, (4, h, w) float32 at the network resolution."""
+        if not self.uses_depth:
+            validate_rgbd(rgb, depth_m)  # a malformed depth image is still an error
+            depth_m = np.zeros(depth_m.shape, np.float32)
         x = torch.from_numpy(make_input(rgb, depth_m, self.input_size))[None]
         y = self._net(x.contiguous(memory_format=torch.channels_last))
         return y[0].contiguous().numpy()

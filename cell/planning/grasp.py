@@ -43,7 +43,7 @@ GraspReject = Literal[
 ]
 
 _STROKE_MARGIN_M = 0.002
-_NEIGHBOUR_MARGIN_M = 0.003
+_NEIGHBOUR_MARGIN_M = 0.002
 
 
 @dataclass(frozen=True)
@@ -219,8 +219,10 @@ def check_grasp(
     if abs(centre_g[1]) > fingers.width_m / 2.0 + 0.5 * body.radius_m or abs(centre_g[2]) > body.radius_m:
         return GraspCheck(False, width, "not_enclosed", "the body centre is not between the finger pads")
 
+    # The fingers come in pre-shaped a little wider than the produce (cell/pick.py).
+    opening = min(stroke_m, width + fingers.preshape_margin_m)
     table_z = planning.table.height_m + planning.table_clearance_m
-    for centre, half in _finger_boxes(T, stroke_m, fingers):
+    for centre, half in _finger_boxes(T, opening, fingers):
         lowest = float(_box_corners(T, centre, half)[:, 2].min())
         if lowest < table_z:
             return GraspCheck(
@@ -235,7 +237,7 @@ def check_grasp(
     obstacles = target.obstacle_points_base
     if obstacles.shape[0]:
         local_obs = (obstacles - p) @ R
-        for centre, half in _finger_boxes(T, stroke_m, fingers, back_m=planning.approach_distance_m):
+        for centre, half in _finger_boxes(T, opening, fingers, back_m=planning.approach_distance_m):
             inside = np.all(np.abs(local_obs - centre) <= half + _NEIGHBOUR_MARGIN_M, axis=1)
             count = int(np.count_nonzero(inside))
             if count > 3:

@@ -7,6 +7,13 @@ with the training metadata beside it. Seed ranges are documented in
 :mod:`rog_cell.cell.perception.training`. The shipped weights were made with the defaults::
 
     nice -n 10 rog-cell train-segmenter
+
+With ``--data data.yaml`` (a YOLO-seg dataset, e.g. from ``rog-cell dataset split``) it fine-tunes
+on that dataset instead, from the shipped weights (or ``--from`` another checkpoint, or
+``--from scratch``), with depth absent (:mod:`rog_cell.cell.perception.dataset.finetune`), and
+writes the checkpoint beside ``data.yaml`` unless ``--out`` says otherwise::
+
+    nice -n 10 rog-cell train-segmenter --data ds/data.yaml --epochs 10 --out site/tomato_seg.pt
 """
 
 from __future__ import annotations
@@ -17,11 +24,42 @@ import sys
 import time
 
 DEFAULTS = {"epochs": 22, "scenes": 1000, "val_scenes": 40, "eval_scenes": 24, "seed": 0, "threads": 2}
+DATA_DEFAULTS = {"epochs": 10, "lr": 1e-3, "mix_scenes": 160}
+"""Defaults of a ``--data`` fine-tune: fewer epochs and a lower peak rate (the weights start trained),
+and rendered table scenes mixed in (without them a backdrop-only fine-tune forgets clutter: root
+IoU on held-out renders 0.42 instead of 0.90, bench/dataset_finetune.py)."""
+
+
+class _FromDefault(str):
+    """The value of ``--from`` when it is not given: ``"scratch"``, which ``--data`` reads as the
+    shipped weights (told apart from an explicit ``--from scratch`` by identity)."""
+
+
+FROM_DEFAULT = _FromDefault("scratch")
 
 
 def add_parser(parser: argparse.ArgumentParser) -> None:
     """Register the options on the subcommand's own parser."""
-    parser.add_argument("--epochs", type=int, default=DEFAULTS["epochs"], help="passes over the training set")
+    parser.add_argument(
+        "--data", default=None, help="fine-tune on this YOLO-seg data.yaml instead of rendered scenes"
+    )
+    parser.add_argument(
+        "--produce", choices=("tomato", "onion"), default=None, help="--data: produce type (else data.yaml's)"
+    )
+    parser.add_argument(
+        "--mix-scenes",
+        type=int,
+        default=DATA_DEFAULTS["mix_scenes"],
+        help="--data: also train on this many rendered table scenes, depth absent "
+        f"(keeps clutter handling; default {DATA_DEFAULTS['mix_scenes']})",
+    )
+    parser.add_argument(
+        "--epochs",
+        type=int,
+        default=None,
+        help=f"passes over the training set (default {DEFAULTS['epochs']}; "
+        f"--data: {DATA_DEFAULTS['epochs']})",
+    )
     parser.add_argument("--scenes", type=int, default=DEFAULTS["scenes"], help="training scenes to render")
     parser.add_argument("--val-scenes", type=int, default=DEFAULTS["val_scenes"], help="validation scenes")
     parser.add_argument(
@@ -37,13 +75,19 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--from",
         dest="init",
-        default="scratch",
-        help="start from this checkpoint, or 'scratch' (default) for a fresh network",
+        default=FROM_DEFAULT,
+        help="start from this checkpoint, or 'scratch' for a fresh network (default: scratch; "
+        "--data: the shipped weights)",
     )
     parser.add_argument("--threads", type=int, default=DEFAULTS["threads"], help="torch threads")
     parser.add_argument("--workers", type=int, default=2, help="rendering processes")
     parser.add_argument("--batch-size", type=int, default=8)
-    parser.add_argument("--lr", type=float, default=3e-3, help="peak learning rate")
+    parser.add_argument(
+        "--lr",
+        type=float,
+        default=None,
+        help=f"peak learning rate (default 3e-3; --data: {DATA_DEFAULTS['lr']})",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -58,6 +102,10 @@ def run(args: argparse.Namespace) -> int:
     )
     from rog_cell.cell.perception.training import evaluate_segmenter, heldout_seeds, train
 
+    if args.data is not None:
+        return _run_data(args)
+    args.epochs = DEFAULTS["epochs"] if args.epochs is None else args.epochs
+    args.lr = 3e-3 if args.lr is None else args.lr
     for name in ("epochs", "scenes", "threads", "workers", "batch_size"):
         if getattr(args, name) < 1:
             print(
@@ -106,6 +154,62 @@ def run(args: argparse.Namespace) -> int:
     print(
         json.dumps(
             {"out": out, "wall_seconds": meta.extra["wall_seconds"], **meta.extra.get("heldout_eval", {})}
+        )
+    )
+    return 0
+
+
+def _run_data(args: argparse.Namespace) -> int:
+    """``--data``: fine-tune on a YOLO-seg dataset and save; returns the exit status."""
+    from pathlib import Path
+
+    import torch
+
+    from rog_cell.cell.perception.builtin_segmenter import DEFAULT_WEIGHTS, load_checkpoint, save_checkpoint
+    from rog_cell.cell.perception.dataset.finetune import FinetuneOptions, finetune
+
+    epochs = DATA_DEFAULTS["epochs"] if args.epochs is None else args.epochs
+    for name, value in (("epochs", epochs), ("threads", args.threads), ("batch-size", args.batch_size)):
+        if value < 1:
+            print(f"rog-cell train-segmenter: error: --{name} must be >= 1", file=sys.stderr)
+            return 2
+    torch.set_num_threads(args.threads)
+    init_name = str(DEFAULT_WEIGHTS) if args.init is FROM_DEFAULT else str(args.init)
+    init, init_size = None, None
+    if init_name != "scratch":
+        init, init_meta = load_checkpoint(init_name)  # WeightsError (a CellError) → one-line error
+        init_size = (init_meta.input_width, init_meta.input_height)
+    opts = FinetuneOptions(
+        epochs=int(epochs),
+        batch_size=args.batch_size,
+        lr=float(DATA_DEFAULTS["lr"] if args.lr is None else args.lr),
+        seed=args.seed,
+        produce=args.produce,
+        render_scenes=max(args.mix_scenes, 0),
+    )
+    out = Path(args.out) if args.out else Path(args.data).resolve().parent / "root_seg_finetuned.pt"
+    t0 = time.perf_counter()
+    # DatasetError (a CellError) → one-line error in the CLI.
+    result = finetune(
+        args.data, opts, init=init, init_input_size=init_size, log=lambda s: print(s, flush=True)
+    )
+    meta = result.meta
+    meta.extra["init"] = init_name
+    meta.extra["command"] = (
+        f"rog-cell train-segmenter --data {args.data} --epochs {epochs} --seed {args.seed} "
+        f"--lr {opts.lr} --mix-scenes {opts.render_scenes} --from {init_name}"
+    )
+    meta.extra["wall_seconds"] = round(time.perf_counter() - t0, 1)
+    save_checkpoint(out, result.net, meta)
+    last = result.history[-1]
+    print(
+        json.dumps(
+            {
+                "out": str(out),
+                "wall_seconds": meta.extra["wall_seconds"],
+                "val_iou_body": last.get("val_iou_body"),
+                "val_iou_root": last.get("val_iou_root"),
+            }
         )
     )
     return 0

@@ -9,7 +9,10 @@ Steps, each a module and a ``rog-cell dataset`` subcommand:
 4. :mod:`.augment` — lighting and orientation copies with the polygons transformed consistently;
 5. :mod:`.split` — train/val split and ``data.yaml`` in the YOLO layout.
 
-:mod:`.loader` reads such a folder back into training masks; :mod:`.training_data` turns them into
-built-in segmenter samples. The folder layout is described in :mod:`.layout`. Nothing here imports
-Ultralytics: the same folder trains an Ultralytics model in a separate environment (README).
+:mod:`.loader` reads such a folder back into training masks, :mod:`.training_data` turns them into
+built-in segmenter samples (RGB only, depth absent) and :mod:`.finetune` trains on them
+(``rog-cell train-segmenter --data``). :mod:`.synthetic` renders a backdrop video with true masks
+for trying and testing the pipeline. The folder layout is described in :mod:`.layout`. Nothing
+here imports Ultralytics: the same folder trains an Ultralytics model in a separate environment
+(README, "Teaching the cell a new produce").
 """

@@ -10,10 +10,13 @@ differ (:mod:`.training_data`: RGB only, depth absent). The checkpoint's metadat
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 from ...rgbd import ProduceKind
 from .errors import DatasetError
@@ -22,9 +25,9 @@ from .training_data import DEPTH_ABSENT, samples_from_images
 
 if TYPE_CHECKING:
     from ..model import RootSegNet
-    from ..training import TrainResult
+    from ..training import Sample, TrainResult
 
-__all__ = ["FinetuneOptions", "finetune"]
+__all__ = ["FinetuneOptions", "finetune", "rendered_samples"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,6 +42,9 @@ class FinetuneOptions:
         input_size: network ``(width, height)``; None keeps the initial checkpoint's (or the
             default 424×240 from scratch).
         produce: the produce type; None takes ``produce`` from ``data.yaml``.
+        render_scenes: also train on this many rendered table scenes (training seeds of ``seed``,
+            depth absent as well): they keep what a backdrop dataset does not teach (cluttered and
+            touching produce, the other produce type, a table behind them).
     """
 
     epochs: int = 10
@@ -47,6 +53,18 @@ class FinetuneOptions:
     seed: int = 0
     input_size: tuple[int, int] | None = None
     produce: ProduceKind | None = None
+    render_scenes: int = 0
+
+
+def rendered_samples(n: int, *, seed: int, size: tuple[int, int]) -> list[Sample]:
+    """Samples of ``n`` rendered table scenes (training seeds of run ``seed``) with depth absent."""
+    from ..training import make_sample, render_scene, train_seeds
+
+    out = []
+    for s in train_seeds(seed, n):
+        frame = render_scene(s)
+        out.append(make_sample(replace(frame, depth=np.zeros_like(frame.depth)), size))
+    return out
 
 
 def finetune(
@@ -74,8 +92,8 @@ def finetune(
     from ..training import INPUT_SIZE, train
 
     opts = options or FinetuneOptions()
-    if opts.epochs < 1 or opts.batch_size < 1:
-        raise DatasetError("epochs and batch size must be >= 1")
+    if opts.epochs < 1 or opts.batch_size < 1 or opts.render_scenes < 0:
+        raise DatasetError("epochs and batch size must be >= 1, rendered scenes >= 0")
     spec = read_data_yaml(data_yaml)
     produce = opts.produce or spec.produce
     if produce is None:
@@ -90,6 +108,10 @@ def finetune(
         f"{produce}, network input {size[0]}x{size[1]}"
     )
     train_set = samples_from_images(train_images, produce=produce, size=size)
+    if opts.render_scenes > 0:
+        t0 = time.perf_counter()
+        train_set += rendered_samples(opts.render_scenes, seed=opts.seed, size=size)
+        log(f"rendered {opts.render_scenes} table scenes (depth absent) in {time.perf_counter() - t0:.0f} s")
     val_set = samples_from_images(val_images, produce=produce, size=size)
     result = train(
         epochs=opts.epochs,
@@ -110,6 +132,7 @@ def finetune(
             "produce": [produce],
             "train_images": len(train_set),
             "val_images": len(val_set),
+            "render_scenes": opts.render_scenes,
             "init": "checkpoint" if init is not None else "scratch",
             "history": [
                 {k: round(float(v), 4) for k, v in row.items() if k != "seconds"} for row in result.history

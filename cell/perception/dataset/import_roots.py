@@ -297,8 +297,7 @@ def import_roots(
     """
     root = Path(root)
     items = {it.stem: it for it in require_items(root)}
-    readers = {"labelme": read_labelme, "coco": read_coco, "yolo": read_yolo}
-    if fmt not in readers:
+    if fmt not in ("labelme", "coco", "yolo"):
         raise DatasetError(f"--from must be labelme, coco or yolo, got {fmt!r}")
     if fmt == "labelme":
         ann = read_labelme(files, label=cls)

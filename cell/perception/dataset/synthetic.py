@@ -98,7 +98,8 @@ def render_turntable(
         p = produce.with_pose(make_transform(R, centre))
         s = replace(scene, table=table, lighting=lighting, produce=(p,))
         frame = render(s, T_base_ca, intr, noise=noise, rng=seed * 1000 + i)
-        assert frame.truth is not None
+        if frame.truth is None:  # pragma: no cover - the renderer always fills it
+            raise DatasetError("render_turntable: the renderer returned no ground truth")
         frames.append(
             SyntheticFrame(rgb=frame.rgb, body=frame.truth.instance_mask > 0, root=frame.truth.root_mask > 0)
         )
