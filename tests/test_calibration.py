@@ -364,3 +364,12 @@ class TestStore:
         assert mount.T_co_ca[0, 3] == 0.0 and mount.source == "config"
         mount.set(make_transform(None, [0.0, 0.0, 0.1]), source="calibration:3")
         assert mount.source == "calibration:3" and mount.T_co_ca[2, 3] == pytest.approx(0.1)
+
+
+def test_boards_too_small_to_draw_are_refused_not_crashed() -> None:
+    """Found by the schemathesis run: a 2 mm marker made OpenCV assert (an HTTP 500)."""
+    from rog_cell.cell.calibration.board import BoardSpec
+    from rog_cell.cell.calibration.errors import CalibrationInvalid
+
+    with pytest.raises(CalibrationInvalid, match="marker_length_m"):
+        BoardSpec(square_length_m=0.003, marker_length_m=0.002)

@@ -50,6 +50,10 @@ ARUCO_DICTIONARIES: Final[dict[str, int]] = {
 _DICT_SIZES: Final = {"50": 50, "100": 100, "250": 250}
 
 
+MIN_MARKER_LENGTH_M = 0.004
+"""Smallest ArUco marker side accepted (at the simulator's 4000 px/m a 7x7 marker still draws)."""
+
+
 @dataclass(frozen=True, slots=True)
 class BoardSpec:
     """A ChArUco board.
@@ -75,6 +79,10 @@ class BoardSpec:
             raise CalibrationInvalid("board", "square_length_m must be in [0.002, 0.5] m")
         if not 0.0 < self.marker_length_m < self.square_length_m:
             raise CalibrationInvalid("board", "marker_length_m must be positive and below square_length_m")
+        if self.marker_length_m < MIN_MARKER_LENGTH_M:
+            raise CalibrationInvalid(
+                "board", f"marker_length_m must be at least {MIN_MARKER_LENGTH_M} m (printable, detectable)"
+            )
         if self.dictionary not in ARUCO_DICTIONARIES:
             raise CalibrationInvalid("board", f"unknown ArUco dictionary {self.dictionary!r}")
         markers = (self.squares_x * self.squares_y) // 2
@@ -112,7 +120,13 @@ def board_image(spec: BoardSpec, *, px_per_m: float = 4000.0) -> NDArray[np.uint
     """OpenCV's printable image of the board, no margin, ``px_per_m`` pixels per metre (grey uint8)."""
     w, h = spec.size_m
     size = (int(round(w * px_per_m)), int(round(h * px_per_m)))
-    return np.asarray(charuco_board(spec).generateImage(size, marginSize=0, borderBits=1), dtype=np.uint8)
+    try:
+        image = charuco_board(spec).generateImage(size, marginSize=0, borderBits=1)
+    except cv2.error as exc:  # e.g. markers too small for their bits at this resolution
+        raise CalibrationInvalid(
+            "board", f"OpenCV cannot draw this board: {str(exc).strip().splitlines()[-1]}"
+        ) from None
+    return np.asarray(image, dtype=np.uint8)
 
 
 def board_pose_on_table(
