@@ -416,8 +416,7 @@ class PlanningConfig(_Strict):
     approach_distance_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.05
     """wp1 lies this far back from the grasp pose wp2 along the approach axis."""
     place_approach_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.07
-    """wp4 lies this far above the placement pose wp5."""
-    retreat_height_m: Annotated[float, Field(gt=0.0, le=0.3)] = 0.05
+    """wp4 lies this far above the placement pose wp5 (the retreat goes straight back up to it)."""
     transfer_height_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.16
     """Height of the TCP at the reorientation waypoint wp3."""
     table_clearance_m: Annotated[float, Field(ge=0.0, le=0.05)] = 0.004

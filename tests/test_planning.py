@@ -21,6 +21,7 @@ from rog_cell.cell.planning import (
     fit_body,
     grasp_candidates,
     holder_gripper_point,
+    place_elevation,
     placement_rotations,
     root_in_gripper,
     target_frame,
@@ -232,3 +233,15 @@ def test_along_normal_mode_aligns_the_gripper_with_the_target_frame() -> None:
     np.testing.assert_allclose(
         candidates[0].T_base_g, target_frame(target.c_base, target.n_base, profile.root_offset_m)
     )
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 30.0, 60.0, 90.0, 130.0])
+def test_placement_elevation_depends_only_on_the_grasp(tilt_deg: float) -> None:
+    """asin(−z_g·n) is the approach elevation at the holder for every free yaw."""
+    t = math.radians(tilt_deg)
+    n = np.array([math.sin(t), 0.0, math.cos(t)])
+    R_grasp = rot_z(0.4) @ rot_x(math.pi - 0.3)
+    n_g = root_in_gripper(R_grasp, n)
+    expected = math.asin(-float(R_grasp[:, 2] @ n))
+    for _, R in placement_rotations(rot_x(math.pi), n_g, (0.0, 45.0, 170.0)):
+        assert place_elevation(R) == pytest.approx(expected, abs=1e-9)

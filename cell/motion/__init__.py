@@ -30,7 +30,7 @@ from .cartesian_line import (
 from .errors import MotionError, MotionInputError, PositionLimitError, TrajectoryGenerationError
 from .fr5_line_kinematics import Fr5LineKinematics, fr5_joint_limits
 from .joint_motion import Blend, plan_joint_motion, plan_joint_path, via_velocities
-from .joint_trajectory import JointState, JointTrajectory, SampledTrajectory, sample_times
+from .joint_trajectory import JointState, JointTrajectory, ReversedMotion, SampledTrajectory, sample_times
 from .limits import NUM_JOINTS, CartesianLimits, JointLimits
 from .ruckig_planner import BoundaryState, RuckigSegment, calculate
 
@@ -47,6 +47,7 @@ __all__ = [
     "via_velocities",
     "JointState",
     "JointTrajectory",
+    "ReversedMotion",
     "SampledTrajectory",
     "sample_times",
     "LineFailure",

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,7 +21,15 @@ from .errors import MotionInputError
 from .limits import NUM_JOINTS, JointLimits
 from .ruckig_planner import RuckigSegment
 
-__all__ = ["JointState", "SampledTrajectory", "JointTrajectory", "sample_times"]
+
+class _Sampled(Protocol):
+    @property
+    def duration(self) -> float: ...
+
+    def sample(self, rate_hz: float) -> SampledTrajectory: ...
+
+
+__all__ = ["JointState", "SampledTrajectory", "JointTrajectory", "ReversedMotion", "sample_times"]
 
 
 @dataclass(frozen=True)
@@ -142,3 +151,29 @@ class JointTrajectory:
             if np.any(mask):
                 q[mask], qd[mask], qdd[mask] = segment.sample(t[mask] - self.start_times[i])
         return SampledTrajectory(t=t, q=q, qd=qd, qdd=qdd, rate_hz=float(rate_hz))
+
+
+class ReversedMotion:
+    """A motion played backwards: the same joint path from its end to its start, in the same time.
+
+    Valid for any motion that starts and ends at rest (velocity limits are symmetric and the
+    acceleration profile mirrors): the lift is the descent reversed, the retreat the placement
+    reversed, so each straight segment is planned and checked once.
+    """
+
+    def __init__(self, motion: _Sampled) -> None:
+        self.motion = motion
+
+    @property
+    def duration(self) -> float:
+        return float(self.motion.duration)
+
+    def sample(self, rate_hz: float) -> SampledTrajectory:
+        fwd = self.motion.sample(rate_hz)
+        return SampledTrajectory(
+            t=fwd.t.copy(),
+            q=fwd.q[::-1].copy(),
+            qd=-fwd.qd[::-1],
+            qdd=fwd.qdd[::-1].copy(),
+            rate_hz=fwd.rate_hz,
+        )

@@ -38,6 +38,7 @@ from ..motion import (
     LinearMotion,
     LineOptions,
     MotionError,
+    ReversedMotion,
     plan_joint_motion,
     plan_joint_path,
     plan_linear_motion,
@@ -48,7 +49,6 @@ from .grasp import GraspCandidate, GraspCheck, check_grasp, grasp_candidates
 from .placement import (
     connector_pose,
     holder_gripper_point,
-    place_elevation,
     placement_rotations,
     root_in_gripper,
 )
@@ -316,9 +316,10 @@ class Planner:
 
         Placement feasibility depends only on the grasp: where z_g ends once n_g points down.
         """
-        n_g = root_in_gripper(candidate.T_base_g[:3, :3], n_base)
-        R_place = next(placement_rotations(R_taught_g, n_g, (0.0,)))[1]
-        elevation = math.degrees(place_elevation(R_place))
+        # Whatever the free yaw, R_place·n_g = −z fixes z_g·n: the approach axis ends at elevation
+        # asin(−z_g·n) above horizontal (the same as place_elevation of any placement rotation).
+        z_dot_n = float(candidate.T_base_g[:3, 2] @ n_base)
+        elevation = math.degrees(math.asin(max(-1.0, min(1.0, -z_dot_n))))
         if elevation > self.planning.max_place_elevation_deg + 1e-6:
             return f"gripper would point {elevation:.0f}° up at the holder"
         return None
@@ -502,8 +503,7 @@ class Planner:
             detail = last_reject.detail if last_reject is not None else "no yaw"
             raise _Reject("placement", "unreachable", f"no placement yaw reachable ({detail})")
         yaw, wp3, wp4, wp5 = place
-        T_gr = _shifted(wp5.T_base_g, [0.0, 0.0, planning.retreat_height_m])
-        retreat = self._ik("retreat", T_gr, wp5.q)
+        retreat = Waypoint("retreat", wp4.T_base_g, wp4.T_base_co, wp4.q)  # straight back up to wp4
 
         segments: list[Segment] = []
         segments.append(self._joint("approach", q_start, wp1.q))
@@ -511,12 +511,16 @@ class Planner:
         if descend.kind != "line":
             raise _Reject("motion", "descent_not_straight", descend.detail)
         segments.append(descend)
-        lift = self._line("lift", descend.q_end, wp1.T_base_g)
+        # The lift and the retreat are the descent and the placement played backwards: the same
+        # checked path (straight, or the placement's fallback arc), back to wp1 and wp4.
+        lift = Segment("lift", descend.kind, ReversedMotion(descend.motion), descend.q_end, descend.q_start)
         segments.append(lift)
         segments.append(self._through("reorient", (lift.q_end, wp3.q, wp4.q), ("transfer",)))
         place_seg = self._line("place", wp4.q, wp5.T_base_g)
         segments.append(place_seg)
-        retreat_seg = self._line("retreat", place_seg.q_end, retreat.T_base_g)
+        retreat_seg = Segment(
+            "retreat", place_seg.kind, ReversedMotion(place_seg.motion), place_seg.q_end, place_seg.q_start
+        )
         segments.append(retreat_seg)
         segments.append(self._joint("home", retreat_seg.q_end, wp0.q))
 
