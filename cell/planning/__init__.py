@@ -17,11 +17,10 @@ from .placement import (
     placement_rotations,
     root_in_gripper,
 )
-from .plan import MOTION_PHASES, Phase, Plan, PlanFailure, Planner, Rejection, Segment, Waypoint
+from .plan import Phase, Plan, PlanFailure, Planner, Rejection, Segment, Waypoint
 from .target import BodyEstimate, PickTarget, PlanningError, fit_body, frame_from_z, target_frame
 
 __all__ = [
-    "MOTION_PHASES",
     "BodyEstimate",
     "GraspCandidate",
     "GraspCheck",

@@ -44,7 +44,6 @@ from ..motion import (
     plan_linear_motion,
 )
 from ..motion.fr5_line_kinematics import Fr5LineKinematics, fr5_joint_limits
-from ..pose import invert_transform
 from .grasp import GraspCandidate, GraspCheck, check_grasp, grasp_candidates
 from .placement import (
     connector_pose,
@@ -57,16 +56,6 @@ from .target import BodyEstimate, PickTarget, PlanningError, fit_body, target_fr
 __all__ = ["Phase", "Waypoint", "Segment", "Rejection", "Plan", "PlanFailure", "Planner"]
 
 Phase = Literal["approach", "descend", "lift", "reorient", "transfer", "place", "retreat", "home"]
-MOTION_PHASES: tuple[Phase, ...] = (
-    "approach",
-    "descend",
-    "lift",
-    "reorient",
-    "transfer",
-    "place",
-    "retreat",
-    "home",
-)
 
 
 @dataclass(frozen=True)
@@ -539,13 +528,3 @@ class Planner:
             segments=tuple(segments),
             profile=profile,
         )
-
-
-def tcp_of(model: Fr5Model, q: ArrayLike) -> NDArray[np.float64]:
-    """``T_base_g`` of joints ``q`` (FK of the flange times ``T_co_g``)."""
-    return fk_flange(model, q) @ model.T_co_g
-
-
-def flange_of(model: Fr5Model, T_base_g: ArrayLike) -> NDArray[np.float64]:
-    """``T_base_co`` for a TCP pose."""
-    return np.asarray(T_base_g, dtype=np.float64) @ invert_transform(model.T_co_g)
