@@ -305,7 +305,7 @@ class CellController:
             await self._wake.wait()
 
     async def _do_reset(self) -> None:
-        """Resetting: clear any latched gripper fault, open the gripper, check the devices."""
+        """Resetting: refuse while the robot still reports a fault; otherwise → Idle."""
         state = self.ctx.robot.state()
         if state.fault is not None:
             raise DeviceFault(f"robot still faulted: {state.fault}", code=state.fault_code, device="robot")

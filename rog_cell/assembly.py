@@ -118,7 +118,7 @@ class SimCell:
         await self.camera.close()
 
 
-def _truth_hook(world: SimWorld) -> Any:
+def _truth_hook() -> Any:
     def hook(frame: RgbdFrame, result: PerceptionResult) -> dict[str, Any]:
         truth = frame.truth
         if truth is None or result.body_mask is None:
@@ -256,7 +256,7 @@ def build_sim_cell(
         camera=camera,
         segmenter=segmenter,
         clock=clock.now,
-        truth_hook=_truth_hook(world),
+        truth_hook=_truth_hook(),
         score_hook=_score_hook(world),
         compute=lambda: clock.frozen(count_wall=True),
         camera_mount=camera_mount or CameraMount(model.T_co_ca, source="config"),

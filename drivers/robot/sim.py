@@ -160,9 +160,6 @@ class SimRobot:
 
     async def reset_fault(self, *, timeout_s: float = 2.0) -> None:
         """Clear a latched fault; the arm stays where it is."""
-        if self._fault == "connection_lost":
-            # A reconnect: the state stream resumes with the true joints.
-            pass
         self._fault = None
         self._fault_msg = None
         self._last_state = self._make_state()
