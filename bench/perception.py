@@ -15,8 +15,9 @@ Each frame runs through :func:`rog_cell.cell.perception.pipeline.perceive` with
 
 The normal error is the angle between the estimated and the true outward root normal of the
 produce the pipeline chose (matched to the truth by mask overlap). Rendering is not timed.
-``--sweep`` also scores variants of the robust estimator's parameters and root-mask erosion on
-the same frames (how the defaults were chosen).
+``--sweep`` also scores variants of the robust estimator's parameters, root-mask erosion, the area
+weights and the body prior on the same frames (how the defaults were chosen; check a choice on a
+second seed set with ``--seed-base 2000000``).
 
 Prints a table; the LAST line is one JSON object with the figures.
 
@@ -144,20 +145,28 @@ def _make_segmenter() -> tuple[Segmenter | BleedingTruthSegmenter, str]:
         return BleedingTruthSegmenter(), f"truth+dilate{BLEED_PX} (builtin weights missing)"
     import torch
 
+    from rog_cell.cell.perception.builtin_segmenter import resolve_precision
+
     torch.set_num_threads(2)
-    return BuiltinSegmenter.load(DEFAULT_WEIGHTS), "builtin"
+    precision = resolve_precision(PerceptionConfig().segmenter.precision)
+    return BuiltinSegmenter.load(DEFAULT_WEIGHTS, precision=precision), f"builtin ({precision})"
 
 
-SWEEP: dict[str, tuple[RobustParams, int]] = {
-    "gate only (no IRLS)": (RobustParams(iterations=0), 0),
-    "k=3 c=4.685 (reference)": (RobustParams(gate_k=3.0, tukey_c=4.685), 0),
-    "k=4 c=6 (default)": (RobustParams(), 0),
-    "k=3 c=8": (RobustParams(gate_k=3.0, tukey_c=8.0), 0),
-    "k=3.5 c=8": (RobustParams(gate_k=3.5, tukey_c=8.0), 0),
-    "k=4 c=8": (RobustParams(gate_k=4.0, tukey_c=8.0), 0),
-    "k=4 c=4.685": (RobustParams(gate_k=4.0, tukey_c=4.685), 0),
-    "k=5 c=8": (RobustParams(gate_k=5.0, tukey_c=8.0), 0),
-    "default, erode 1 px": (RobustParams(), 1),
+SWEEP: dict[str, tuple[RobustParams, dict[str, Any]]] = {
+    "gate only (no IRLS)": (RobustParams(iterations=0), {}),
+    "k=3 c=4.685 (reference)": (RobustParams(gate_k=3.0, tukey_c=4.685), {}),
+    "k=4 c=6 (default)": (RobustParams(), {}),
+    "k=3 c=8": (RobustParams(gate_k=3.0, tukey_c=8.0), {}),
+    "k=4 c=8": (RobustParams(gate_k=4.0, tukey_c=8.0), {}),
+    "default, erode 1 px": (RobustParams(), {"root_erode_px": 1}),
+    "no area weights": (RobustParams(), {"area_weighted": False}),
+    "area weights, min cos 0.6": (RobustParams(), {"area_weight_min_cos": 0.6}),
+    "no body prior": (RobustParams(), {"body_prior_sigma_deg": 0.0}),
+    "body prior sigma 1.0": (RobustParams(), {"body_prior_sigma_deg": 1.0}),
+    "previous default (no area weights, prior 1.0)": (
+        RobustParams(),
+        {"area_weighted": False, "body_prior_sigma_deg": 1.0},
+    ),
 }
 
 
@@ -224,8 +233,8 @@ def main(argv: list[str] | None = None) -> int:
             if est == "robust":
                 timings["fit_gt"].append(r.timings_ms["fit"])
         if args.sweep:
-            for name, (prm, erode) in SWEEP.items():
-                c2 = cfg.model_copy(update={"root_erode_px": erode})
+            for name, (prm, update) in SWEEP.items():
+                c2 = cfg.model_copy(update=update)
                 for tag, seg in (("seg", segmenter), ("gt", gt)):
                     r = perceive(frame, seg, estimator="robust", cfg=c2, robust_params=prm)
                     tallies[f"sweep {tag} {name}"].add(_error_deg(r, truth)[0])

@@ -18,7 +18,12 @@ import time
 import numpy as np
 import torch
 
-from rog_cell.cell.perception.builtin_segmenter import DEFAULT_WEIGHTS, BuiltinSegmenter, make_input
+from rog_cell.cell.perception.builtin_segmenter import (
+    DEFAULT_WEIGHTS,
+    BuiltinSegmenter,
+    make_input,
+    resolve_precision,
+)
 from rog_cell.cell.perception.model import count_parameters
 from rog_cell.cell.perception.training import evaluate_segmenter, heldout_seeds, render_scene
 
@@ -40,16 +45,21 @@ def main() -> int:
     parser.add_argument("--weights", default=str(DEFAULT_WEIGHTS))
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="12 scenes, fewer timing runs")
+    parser.add_argument(
+        "--precision", choices=("auto", "float32", "bfloat16"), default="auto", help="network arithmetic"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     n_scenes = 12 if args.quick else args.scenes
     runs = 20 if args.quick else 50
 
-    seg = BuiltinSegmenter.load(args.weights)
+    seg = BuiltinSegmenter.load(args.weights, precision=resolve_precision(args.precision))
     frame = render_scene(heldout_seeds(1, start=999)[0], kind="mixed", count=5)
     rgb, depth = frame.rgb, frame.depth_m
-    x = torch.from_numpy(make_input(rgb, depth, seg.input_size))[None].contiguous(
-        memory_format=torch.channels_last
+    x = (
+        torch.from_numpy(make_input(rgb, depth, seg.input_size))[None]
+        .to(seg._dtype)
+        .contiguous(memory_format=torch.channels_last)
     )
     with torch.inference_mode():
         net_ms = _median_ms(lambda: seg._net(x), runs)
@@ -76,6 +86,7 @@ def main() -> int:
         "weights_bytes": DEFAULT_WEIGHTS.stat().st_size if args.weights == str(DEFAULT_WEIGHTS) else None,
         "input_size": [w, h],
         "threads": args.threads,
+        "precision": seg.precision,
         "net_ms": round(net_ms, 2),
         "input_ms": round(input_ms, 2),
         "segment_ms": round(segment_ms, 2),

@@ -325,6 +325,10 @@ class SegmenterConfig(_Strict):
     class_names: dict[int, str] = {}
     """ONNX backend: model class index → ``<produce>_body`` / ``<produce>_root`` / ``root``."""
     score_threshold: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
+    precision: Literal["auto", "float32", "bfloat16"] = "auto"
+    """Built-in backend: arithmetic of the network. ``auto`` takes ``bfloat16`` where the CPU
+    computes it natively (AMX or AVX-512 BF16: about 1.6× faster, same accuracy on the held-out
+    renders), else ``float32``."""
 
 
 class PerceptionConfig(_Strict):
@@ -335,9 +339,16 @@ class PerceptionConfig(_Strict):
     min_root_points: Annotated[int, Field(ge=3)] = 50
     depth_min_m: Annotated[float, Field(ge=0.0)] = 0.07
     depth_max_m: Annotated[float, Field(gt=0.0)] = 0.6
-    body_prior_sigma_deg: Annotated[float, Field(ge=0.0, le=45.0)] = 1.0
+    body_prior_sigma_deg: Annotated[float, Field(ge=0.0, le=45.0)] = 0.5
     """``robust`` only: fuse the root-plane normal with the body-centre → root direction, this
     uncertain (degrees); 0 turns it off. Chosen on held-out renders (bench/perception.py)."""
+    area_weighted: bool = True
+    """``robust`` only: refit the root plane with each point weighted by the surface area it
+    stands for (see ``body_prior.surface_area_weights``), which removes the pull of a curved root
+    toward the camera. Needs a sphere fit of the body; without one the plain fit is kept."""
+    area_weight_min_cos: Annotated[float, Field(gt=0.0, le=1.0)] = 0.4
+    """Floor on the cosine of the viewing incidence in the area weights (limits the weight of
+    grazing points, whose position is the least certain)."""
     root_erode_px: Annotated[int, Field(ge=0, le=5)] = 0
     """Erode root masks by this many pixels before back-projection (0 = off; reference §4)."""
     root_erode_min_px: Annotated[int, Field(ge=0)] = 400

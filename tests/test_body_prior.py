@@ -12,6 +12,7 @@ from rog_cell.cell.perception.body_prior import (
     fit_body,
     fuse_root_normal,
     plane_normal_variance,
+    surface_area_weights,
 )
 from rog_cell.cell.pose import angle_between
 
@@ -54,3 +55,20 @@ def test_fusion_weights_by_inverse_variance() -> None:
     assert w < 0.01 and angle_between(trusted, n_plane) < 1e-3
     off, w = fuse_root_normal(n_plane, 0.01**2, c, body_centre, 0.0)
     assert w == 0.0 and np.array_equal(off, n_plane)
+
+
+def test_surface_area_weights_follow_range_and_incidence() -> None:
+    centre = np.array([0.0, 0.0, 0.3])
+    facing = centre + np.array([0.0, 0.0, -0.02])  # seen head-on: cos i = 1
+    tilted = centre + 0.02 * np.array([np.sin(1.0), 0.0, -np.cos(1.0)])  # normal 1 rad off the ray
+    grazing = centre + np.array([0.02, 0.0, 0.0])  # seen edge-on: floored
+    pts = np.stack([facing, tilted, grazing])
+    w = surface_area_weights(pts, centre, min_cos=0.4)
+    assert w.mean() == pytest.approx(1.0)
+    raw = np.einsum("ij,ij->i", pts, pts)
+    ray = tilted / np.linalg.norm(tilted)
+    cos_t = abs(float(ray @ (tilted - centre))) / 0.02
+    expected = raw / np.array([1.0, max(cos_t, 0.4), 0.4])
+    np.testing.assert_allclose(w, expected / expected.mean(), rtol=1e-9)
+    assert w[2] > w[1] > w[0]
+    assert surface_area_weights(np.zeros((0, 3)), centre).shape == (0,)

@@ -257,7 +257,8 @@ class TestPerceiveAnalytic:
 
     def test_robust_beats_svd_on_bleeding_mask(self) -> None:
         """A root mask dilated over the sphere's silhouette takes in table pixels 5 cm behind."""
-        err = {"svd": [], "robust": []}
+        err: dict[str, list[float]] = {"svd": [], "robust": [], "default": []}
+        gate_only = PerceptionConfig(area_weighted=False)
         kernel = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
         for seed, (tilt, az) in enumerate([(50.0, 0.0), (55.0, 120.0), (45.0, 250.0)]):
             scene = _SphereScene(tilt_deg=tilt, azimuth_deg=az, cap_deg=20.0, noise_m=0.0002, seed=seed)
@@ -265,11 +266,36 @@ class TestPerceiveAnalytic:
             assert (root & ~scene.body_mask).sum() > 10  # it does bleed onto the table
             seg = MaskSegmenter(scene.body_mask, root)
             for est in ("svd", "robust"):
-                res = perceive(scene.frame(), seg, estimator=est)  # type: ignore[arg-type]
+                res = perceive(scene.frame(), seg, estimator=est, cfg=gate_only)  # type: ignore[arg-type]
                 assert res.ok
                 err[est].append(_deg(res.normal_ca, scene.axis_ca))
+            default = perceive(scene.frame(), seg)
+            assert default.ok and default.normal_ca is not None
+            err["default"].append(_deg(default.normal_ca, scene.axis_ca))
         assert max(err["robust"]) < 2.0
         assert min(err["svd"]) > 3.0
+        # Area weights give the grazing pixels that bled over the silhouette more weight: still
+        # far better than the paper's fit.
+        assert max(err["default"]) < 4.0 and min(err["svd"]) > 3.0 * max(err["default"])
+
+    @pytest.mark.parametrize("tilt_deg", [20.0, 40.0])
+    def test_area_weights_remove_the_pull_toward_the_camera(self, tilt_deg: float) -> None:
+        """A curved root is sampled densest where it faces the camera; weighting by surface area
+        undoes that (exact depth, the body prior off, so only the weighting differs)."""
+        scene = _SphereScene(tilt_deg=tilt_deg, cap_deg=35.0)
+        seg = MaskSegmenter(scene.body_mask, scene.root_mask)
+        plain = perceive(
+            scene.frame(), seg, cfg=PerceptionConfig(area_weighted=False, body_prior_sigma_deg=0)
+        )
+        weighted = perceive(scene.frame(), seg, cfg=PerceptionConfig(body_prior_sigma_deg=0))
+        assert plain.normal_ca is not None and weighted.normal_ca is not None
+        assert plain.centroid_ca is not None and weighted.centroid_ca is not None
+        e_plain, e_weighted = _deg(plain.normal_ca, scene.axis_ca), _deg(weighted.normal_ca, scene.axis_ca)
+        assert e_plain > 1.0 and e_weighted < 0.5 * e_plain
+        c_plain = float(np.linalg.norm(plain.centroid_ca - scene.root_centroid_ca))
+        c_weighted = float(np.linalg.norm(weighted.centroid_ca - scene.root_centroid_ca))
+        assert c_weighted < 0.5 * c_plain
+        assert "area-weighted" in weighted.reason and "area-weighted" not in plain.reason
 
     def test_noisy_depth_still_accurate(self) -> None:
         scene = _SphereScene(tilt_deg=35.0, noise_m=0.0003, seed=5)
@@ -323,6 +349,24 @@ class TestInstanceChoice:
         ]
         choice = choose_instances(insts)
         assert choice is not None and choice.body.mask is a and choice.overlap_px == 100
+
+    def test_whole_body_before_one_cut_by_the_border(self) -> None:
+        a, ra, b, rb = self._masks()
+        cut = np.zeros_like(b)
+        cut[:, :40] = b[:, 150:190]  # the same size, touching the left image edge
+        rcut = np.zeros_like(rb)
+        rcut[150:165, 10:25] = True
+        insts = [
+            Instance("body", cut, 0.99, "tomato"),
+            Instance("root", rcut, 0.9),
+            Instance("body", a, 0.6, "tomato"),
+            Instance("root", ra, 0.8),
+        ]
+        choice = choose_instances(insts)
+        assert choice is not None and choice.body.mask is a
+        # With only cut bodies the cut one is still taken.
+        only_cut = choose_instances(insts[:2])
+        assert only_cut is not None and only_cut.body.mask is cut
 
     def test_no_root_anywhere(self) -> None:
         a, _, b, _ = self._masks()

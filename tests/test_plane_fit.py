@@ -14,6 +14,7 @@ from rog_cell.cell.perception.plane_fit import (
     fit_plane_robust,
     fit_plane_svd,
     orient_outward,
+    weighted_plane,
 )
 from rog_cell.cell.pose import angle_between
 
@@ -231,3 +232,34 @@ class TestTypedOutcomes:
         pts = np.random.default_rng(2).normal(size=(2000, 3)) * 0.01 + [0.0, 0.0, 0.3]
         fit = fit_plane_svd(pts)
         assert fit.planarity < 0.15
+
+
+def test_weighted_plane_matches_svd_and_ignores_zero_weights() -> None:
+    rng = np.random.default_rng(7)
+    n_true = _unit(np.array([0.2, -0.3, -1.0]))
+    pts = _plane_points(rng, n_true, np.array([0.01, 0.0, 0.2]), 300, 0.01)
+    c, n, s = weighted_plane(pts, np.ones(len(pts)))
+    ref = fit_plane_svd(pts)
+    np.testing.assert_allclose(c, ref.centroid, atol=1e-12)
+    assert _axis_err_deg(n, ref.normal) < 1e-9 and s.shape == (3,)
+    outliers = pts[:30] + 0.01 * n_true  # 1 cm off the plane
+    both = np.vstack([pts, outliers])
+    w = np.concatenate([np.ones(len(pts)), np.zeros(len(outliers))])
+    c2, n2, _ = weighted_plane(both, w)
+    np.testing.assert_allclose(c2, ref.centroid, atol=1e-12)
+    assert _axis_err_deg(n2, n_true) < 1e-6
+    assert _axis_err_deg(weighted_plane(both, np.ones(len(both)))[1], n_true) > 1.0
+    for bad in (np.ones(3), -np.ones(len(pts)), np.r_[np.ones(2), np.zeros(len(pts) - 2)]):
+        with pytest.raises(PerceptionInputError):
+            weighted_plane(pts, bad)
+
+
+def test_robust_fit_reports_its_weights() -> None:
+    rng = np.random.default_rng(8)
+    pts = _plane_points(rng, np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 0.2]), 200, 0.01)
+    far = pts[:10] + np.array([0.0, 0.0, 0.05])  # outside the depth gate
+    fit = fit_plane_robust(np.vstack([pts, far]))
+    assert isinstance(fit, PlaneFit) and fit.weights is not None
+    assert fit.weights.shape == (210,) and np.all(fit.weights[200:] == 0.0)
+    np.testing.assert_array_equal(fit.inliers, fit.weights > 0)
+    assert np.all(fit_plane_svd(pts).weights == 1.0)  # type: ignore[union-attr]

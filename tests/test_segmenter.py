@@ -20,6 +20,7 @@ from rog_cell.cell.perception.builtin_segmenter import (
     load_checkpoint,
     make_input,
     refine_root_by_colour,
+    resolve_precision,
     save_checkpoint,
     split_instances,
 )
@@ -224,11 +225,13 @@ class TestCheckpoints:
 class TestShippedWeights:
     """The shipped weights on a handful of held-out renders (seeds ≥ 1_000_000, never trained on)."""
 
-    def test_reach_the_iou_targets(self) -> None:
+    @pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+    def test_reach_the_iou_targets(self, precision: str) -> None:
         assert DEFAULT_WEIGHTS.is_file(), "shipped weights missing: run `rog-cell train-segmenter`"
         assert DEFAULT_WEIGHTS.stat().st_size <= 5 * 2**20
         torch.set_num_threads(2)
-        seg = make_segmenter(SegmenterConfig())
+        seg = make_segmenter(SegmenterConfig(precision=precision))  # type: ignore[arg-type]
+        assert isinstance(seg, BuiltinSegmenter) and seg.precision == precision
         cases = [("tomato", 1), ("onion", 1), ("mixed", 4), ("tomato", 6), ("onion", 5)]
         frames = [
             render_scene(heldout_seeds(1, start=500 + i)[0], kind=k, count=c)
@@ -239,6 +242,35 @@ class TestShippedWeights:
         assert report.body_iou >= 0.95, report
         assert report.root_iou >= 0.85, report
         assert report.kind_accuracy >= 0.9, report
+
+
+class TestPrecision:
+    def test_auto_follows_the_cpu_flags(self, tmp_path: Path) -> None:
+        amx = tmp_path / "amx"
+        amx.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx512f amx_bf16 amx_tile\n")
+        avx2 = tmp_path / "avx2"
+        avx2.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 fma\n")
+        assert resolve_precision("auto", cpuinfo=amx) == "bfloat16"
+        assert resolve_precision("auto", cpuinfo=avx2) == "float32"
+        assert resolve_precision("auto", cpuinfo=tmp_path / "missing") == "float32"
+        assert resolve_precision("float32", cpuinfo=amx) == "float32"
+        assert resolve_precision("bfloat16", cpuinfo=avx2) == "bfloat16"
+        with pytest.raises(ValueError, match="precision"):
+            resolve_precision("fp16")
+
+    def test_bfloat16_logits_stay_close_to_float32(self) -> None:
+        torch.set_num_threads(2)
+        frame = render_scene(heldout_seeds(1, start=700)[0], kind="mixed", count=4)
+        f32 = BuiltinSegmenter.load()
+        b16 = BuiltinSegmenter.load(precision="bfloat16")
+        a = f32.predict_logits(frame.rgb, frame.depth_m)
+        b = b16.predict_logits(frame.rgb, frame.depth_m)
+        assert a.dtype == b.dtype == np.float32 and a.shape == b.shape
+        assert np.median(np.abs(a - b)) < 0.05 and not np.array_equal(a, b)
+        for ch in (0, 2):  # body and root masks at the network resolution
+            assert _iou(a[ch] > 0, b[ch] > 0) > 0.97
+        with pytest.raises(ValueError, match="precision"):
+            BuiltinSegmenter.load(precision="half")  # type: ignore[arg-type]
 
 
 class TestTraining:

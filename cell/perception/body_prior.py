@@ -8,6 +8,12 @@ combines it with the root-plane normal by inverse variance: the plane's variance
 own residuals and extent (``σ_r² / (N λ_mid)``), the prior's is configured
 (``perception.body_prior_sigma_deg``). Far, small or noisy root patches lean on the body; large,
 clean ones on the plane.
+
+The sphere also gives each root point its surface normal, hence the surface area one camera pixel
+covers there (:func:`surface_area_weights`). A camera samples the part of a curved root that faces
+it more densely than the part that turns away, so an unweighted fit leans toward the camera (about
+1° at a 30° view for a tomato calyx); weighting by area makes the fit describe the root's surface,
+as the ground truth does (the area-weighted calyx centroid, the pole axis).
 """
 
 from __future__ import annotations
@@ -20,7 +26,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import CellError
 
-__all__ = ["BodyEstimate", "BodyFitError", "fit_body", "plane_normal_variance", "fuse_root_normal"]
+__all__ = [
+    "BodyEstimate",
+    "BodyFitError",
+    "fit_body",
+    "surface_area_weights",
+    "plane_normal_variance",
+    "fuse_root_normal",
+]
 
 
 class BodyFitError(CellError, ValueError):
@@ -62,6 +75,32 @@ def fit_body(points: ArrayLike) -> BodyEstimate:
         raise BodyFitError("body points are degenerate (no sphere fits them)")
     rms = float(np.sqrt(np.mean((dist - radius) ** 2)))
     return BodyEstimate(center_base=center, radius_m=radius, rms_m=rms)
+
+
+def surface_area_weights(
+    points_ca: NDArray[np.float64], body_center_ca: NDArray[np.float64], *, min_cos: float = 0.4
+) -> NDArray[np.float64]:
+    """Relative surface area each camera pixel's point stands for: ``|p|² / max(|cos i|, min_cos)``.
+
+    Args:
+        points_ca: (N, 3) points in the camera frame ``ca`` (camera centre at the origin), metres.
+        body_center_ca: (3,) sphere centre of the body in ``ca``; the surface normal at ``p`` is
+            taken along ``p − centre``.
+        min_cos: floor on ``|cos i|``, ``i`` the angle between the viewing ray and the normal.
+
+    Returns:
+        (N,) positive weights with mean 1 (a pixel's footprint grows with ``z²`` and with
+        ``1 / cos i``).
+    """
+    P = np.asarray(points_ca, dtype=np.float64).reshape(-1, 3)
+    if P.shape[0] == 0:
+        return np.zeros(0)
+    r2 = np.einsum("ij,ij->i", P, P)
+    radial = P - np.asarray(body_center_ca, dtype=np.float64)
+    norm = np.sqrt(np.einsum("ij,ij->i", radial, radial) * r2)
+    cos_i = np.abs(np.einsum("ij,ij->i", radial, P)) / np.maximum(norm, 1e-12)
+    w = r2 / np.maximum(cos_i, min_cos)
+    return w / w.mean()
 
 
 def plane_normal_variance(

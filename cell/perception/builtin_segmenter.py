@@ -17,6 +17,9 @@ Pipeline for one aligned frame (H×W, e.g. 848×480):
    calyx lobes are only half-resolved by the network). On 24 held-out renders this lifted the root
    IoU of the shipped weights from 0.855 to 0.921.
 
+The network runs in ``float32`` or ``bfloat16`` (:data:`Precision`; ``auto`` in the config picks
+``bfloat16`` on CPUs with native support, see :func:`resolve_precision`).
+
 Scores are mean probabilities over the instance's pixels; instances below the configured score
 threshold are dropped. Bad inputs raise :class:`~rog_cell.cell.rgbd.FrameError` (a ``ValueError``).
 The caller owns ``torch.set_num_threads``; the segmenter never changes global torch settings.
@@ -27,7 +30,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -46,6 +49,8 @@ __all__ = [
     "WeightsError",
     "SegmenterMeta",
     "BuiltinSegmenter",
+    "Precision",
+    "resolve_precision",
     "validate_rgbd",
     "make_input",
     "decode",
@@ -73,6 +78,34 @@ MIN_BODY_PX = 30
 """Body instances smaller than this (network pixels) are dropped."""
 MIN_ROOT_PX = 12
 """Root components smaller than this (frame pixels) are dropped."""
+
+
+Precision = Literal["float32", "bfloat16"]
+"""Arithmetic the network runs in."""
+_BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
+
+
+def resolve_precision(setting: str, *, cpuinfo: str | Path = "/proc/cpuinfo") -> Precision:
+    """The network precision for a config setting: ``auto`` → ``bfloat16`` when the CPU flags (read
+    from ``cpuinfo``; Linux) include native BF16 arithmetic (AMX or AVX-512 BF16), else
+    ``float32``; ``float32`` and ``bfloat16`` are taken as given.
+
+    Raises:
+        ValueError: an unknown setting.
+    """
+    if setting in ("float32", "bfloat16"):
+        return setting  # type: ignore[return-value]
+    if setting != "auto":
+        raise ValueError(f"segmenter precision must be auto, float32 or bfloat16, got {setting!r}")
+    try:
+        text = Path(cpuinfo).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return "float32"
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            flags = set(line.split(":", 1)[-1].split())
+            return "bfloat16" if flags.intersection(_BF16_CPU_FLAGS) else "float32"
+    return "float32"
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,26 +151,45 @@ def make_input(
     validate_rgbd(rgb, depth_m)
     w, h = size
     depth = depth_m.astype(np.float32, copy=False)
-    ok = (depth > 0) & (depth < MAX_DEPTH_M)  # also drops NaN and infinities
-    valid = ok.astype(np.float32)
+    ok = depth > 0
+    ok &= depth < MAX_DEPTH_M  # NaN and infinities fail one of the two
     depth_valid = np.where(ok, depth, np.float32(0.0))
+    valid = ok.view(np.uint8).astype(np.float32)
     if (rgb.shape[1], rgb.shape[0]) != (w, h):
         rgb_s = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
         valid_s = cv2.resize(valid, (w, h), interpolation=cv2.INTER_AREA)
         depth_sum = cv2.resize(depth_valid, (w, h), interpolation=cv2.INTER_AREA)
     else:
         rgb_s, valid_s, depth_sum = rgb, valid, depth_valid
-    depth_s = np.divide(depth_sum, valid_s, out=np.zeros_like(depth_sum), where=valid_s > 1e-3)
+    has = valid_s > 1e-3
+    depth_s = np.divide(depth_sum, valid_s, out=np.zeros_like(depth_sum), where=has)
     sample = depth_s[::4, ::4]
-    sample = sample[sample > 0]
-    median = float(np.median(sample)) if sample.size else 0.0
-    rel = np.clip((depth_s - median) / DEPTH_SCALE_M, -DEPTH_CLIP, DEPTH_CLIP)
-    rel[valid_s <= 1e-3] = 0.0
+    median = _median(sample[sample > 0])
     out = np.empty((IN_CHANNELS, h, w), np.float32)
-    out[:3] = rgb_s.transpose(2, 0, 1).astype(np.float32) * (2.0 / 255.0) - 1.0
-    out[3] = rel
+    rel = out[3]
+    np.subtract(depth_s, np.float32(median), out=rel)
+    rel *= np.float32(1.0 / DEPTH_SCALE_M)
+    np.clip(rel, -DEPTH_CLIP, DEPTH_CLIP, out=rel)
+    rel[~has] = 0.0
+    for i, channel in enumerate(cv2.split(np.ascontiguousarray(rgb_s))):
+        out[i] = channel
+    colour = out[:3]
+    colour *= np.float32(2.0 / 255.0)
+    colour -= np.float32(1.0)
     out[4] = valid_s
     return out
+
+
+def _median(x: NDArray[np.float32]) -> float:
+    """Median of a 1-D array (the mean of the two middle values for an even count; 0 when empty)."""
+    n = int(x.size)
+    if n == 0:
+        return 0.0
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return 0.5 * (float(part[k - 1]) + float(part[k]))
 
 
 def _grow_to_nearest(labels: NDArray[np.int32], region: NDArray[np.bool_]) -> None:
@@ -436,18 +488,36 @@ class BuiltinSegmenter:
         net: trained network (any mode; an inference copy is made).
         meta: checkpoint metadata (gives the network input size).
         score_threshold: instances with a lower mean probability are dropped.
+        precision: arithmetic of the network (logits are returned as float32 either way).
     """
 
-    def __init__(self, net: RootSegNet, meta: SegmenterMeta, *, score_threshold: float = 0.5) -> None:
+    def __init__(
+        self,
+        net: RootSegNet,
+        meta: SegmenterMeta,
+        *,
+        score_threshold: float = 0.5,
+        precision: Precision = "float32",
+    ) -> None:
+        if precision not in ("float32", "bfloat16"):
+            raise ValueError(f"precision must be float32 or bfloat16, got {precision!r}")
         self.meta = meta
         self.score_threshold = float(score_threshold)
-        self._net = fuse_for_inference(net)
+        self.precision: Precision = precision
+        self._dtype = torch.bfloat16 if precision == "bfloat16" else torch.float32
+        self._net = fuse_for_inference(net).to(self._dtype)
 
     @classmethod
-    def load(cls, path: str | Path = DEFAULT_WEIGHTS, *, score_threshold: float = 0.5) -> BuiltinSegmenter:
+    def load(
+        cls,
+        path: str | Path = DEFAULT_WEIGHTS,
+        *,
+        score_threshold: float = 0.5,
+        precision: Precision = "float32",
+    ) -> BuiltinSegmenter:
         """Load a checkpoint (default: the shipped weights)."""
         net, meta = load_checkpoint(path)
-        return cls(net, meta, score_threshold=score_threshold)
+        return cls(net, meta, score_threshold=score_threshold, precision=precision)
 
     @classmethod
     def from_config(cls, cfg: SegmenterConfig, *, base_dir: str = "") -> BuiltinSegmenter:
@@ -456,7 +526,7 @@ class BuiltinSegmenter:
         if cfg.weights:
             p = Path(cfg.weights).expanduser()
             path = p if p.is_absolute() or not base_dir else Path(base_dir) / p
-        return cls.load(path, score_threshold=cfg.score_threshold)
+        return cls.load(path, score_threshold=cfg.score_threshold, precision=resolve_precision(cfg.precision))
 
     @property
     def input_size(self) -> tuple[int, int]:
@@ -475,9 +545,9 @@ class BuiltinSegmenter:
         if not self.uses_depth:
             validate_rgbd(rgb, depth_m)  # a malformed depth image is still an error
             depth_m = np.zeros(depth_m.shape, np.float32)
-        x = torch.from_numpy(make_input(rgb, depth_m, self.input_size))[None]
+        x = torch.from_numpy(make_input(rgb, depth_m, self.input_size))[None].to(self._dtype)
         y = self._net(x.contiguous(memory_format=torch.channels_last))
-        return y[0].contiguous().numpy()
+        return y[0].float().contiguous().numpy()
 
     def segment(self, rgb: NDArray[np.uint8], depth_m: NDArray[np.float32]) -> list[Instance]:
         """Segment one frame into body and root instances (masks at the frame resolution).

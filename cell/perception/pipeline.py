@@ -3,12 +3,15 @@
 DESIGN.md "Perception" (paper §III-A), steps 2–6:
 
 1. segment body and root instances (any :class:`~.segmentation.Segmenter`);
-2. choose the produce: bodies of the requested type (all types when none is requested), by
-   descending score (ties: larger area); the first body that a root instance intersects is taken,
+2. choose the produce: bodies of the requested type (all types when none is requested), whole
+   bodies before those cut by the image border, then by descending score (ties: larger area);
+   the first body that a root instance intersects is taken,
    with the root instance of largest overlap (so a top-scoring body whose root is hidden does not
    hide a neighbour whose root is visible);
 3. back-project the root pixels with valid depth (and the body pixels, for the body centroid);
 4. fit the plane (``robust`` by default, or the paper's ``svd``) in the camera frame ``ca``;
+   ``robust`` then refits it with area weights and fuses the body-centre direction
+   (:mod:`.body_prior`) when the body is one round produce;
 5. orient the normal outward, away from the body's 3-D centroid;
 6. report a confidence and, with a camera pose ``T_base_ca``, the centroid and normal in ``base``.
 
@@ -31,9 +34,25 @@ from numpy.typing import ArrayLike, NDArray
 from ..config import PerceptionConfig
 from ..pose import validate_transform
 from ..rgbd import ProduceKind, RgbdFrame
-from .body_prior import BodyFitError, fit_body, fuse_root_normal, plane_normal_variance
+from .body_prior import (
+    BodyEstimate,
+    BodyFitError,
+    fit_body,
+    fuse_root_normal,
+    plane_normal_variance,
+    surface_area_weights,
+)
 from .geometry import PerceptionInputError, backproject_mask, rotate_vectors, transform_points
-from .plane_fit import ESTIMATORS, Estimator, PlaneFit, RobustParams, TooFewPoints, fit_plane, orient_outward
+from .plane_fit import (
+    ESTIMATORS,
+    Estimator,
+    PlaneFit,
+    RobustParams,
+    TooFewPoints,
+    fit_plane,
+    orient_outward,
+    weighted_plane,
+)
 from .segmentation import Instance, Segmenter
 
 __all__ = [
@@ -52,8 +71,9 @@ BODY_CENTROID_MAX_POINTS: Final = 4000
 """Body masks are subsampled to about this many pixels for the body centroid."""
 ROOT_TOUCH_PX: Final = 2
 """A root touching the body within this many pixels counts as intersecting it."""
-_BODY_PRIOR_MAX_RMS_FRACTION: Final = 0.15
-"""A body whose sphere fit leaves more RMS residual than this fraction of its radius gets no prior."""
+_BODY_PRIOR_MAX_RMS_FRACTION: Final = 0.10
+"""A body whose sphere fit leaves more RMS residual than this fraction of its radius is not used
+(no area weights, no prior)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -233,8 +253,8 @@ def choose_instances(
     bodies = [i for i in instances if i.cls == "body" and (produce is None or i.produce == produce)]
     if not bodies:
         return None
-    areas = {id(b): b.area_px for b in bodies}
-    bodies.sort(key=lambda b: (b.score, areas[id(b)]), reverse=True)
+    keys = {id(b): (not _touches_border(b.mask), b.score, b.area_px) for b in bodies}
+    bodies.sort(key=lambda b: keys[id(b)], reverse=True)
     roots = [i for i in instances if i.cls == "root" and i.mask.any()]
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ROOT_TOUCH_PX + 1, 2 * ROOT_TOUCH_PX + 1))
     for body in bodies:
@@ -250,6 +270,11 @@ def choose_instances(
         if chosen is not None:
             return InstanceChoice(body=body, root=chosen, overlap_px=best[0])
     return InstanceChoice(body=bodies[0], root=None, overlap_px=0)
+
+
+def _touches_border(mask: NDArray[np.bool_]) -> bool:
+    """Whether the mask reaches the outermost pixel rows or columns (the produce is cut off)."""
+    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
 
 
 def fit_confidence(
@@ -282,6 +307,18 @@ def _robust_centroid(points: NDArray[np.float64]) -> NDArray[np.float64] | None:
     dev = np.abs(z - med)
     keep = dev <= max(3.0 * 1.4826 * float(np.median(dev)), 1e-3)
     return points[keep].mean(axis=0)
+
+
+def _round_body(points_ca: NDArray[np.float64]) -> BodyEstimate | None:
+    """Sphere fit of the body points, or ``None`` when there are too few or the body is not one
+    round produce (two merged in clutter, a bad mask: the fit leaves large residuals)."""
+    if points_ca.shape[0] < 10:
+        return None
+    try:
+        body = fit_body(points_ca)
+    except BodyFitError:
+        return None
+    return body if body.rms_m <= _BODY_PRIOR_MAX_RMS_FRACTION * body.radius_m else None
 
 
 def _erode(mask: NDArray[np.bool_], px: int) -> NDArray[np.bool_]:
@@ -401,17 +438,23 @@ def perceive(
     n_ca = orient_outward(fit.normal, fit.centroid, b_ca)
     c_ca = fit.centroid
     prior_weight = 0.0
-    if est == "robust" and cfg.body_prior_sigma_deg > 0.0 and body_pts.n_points >= 10:
-        # The paper's plane normal, steadied by the body's shape (see body_prior).
-        try:
-            body_fit = fit_body(body_pts.points_ca)
-        except BodyFitError:
-            body_fit = None
-        # A body that is not one round produce (two merged in clutter, a bad mask) gives no
-        # prior: its sphere fit leaves large residuals.
-        if body_fit is not None and body_fit.rms_m <= _BODY_PRIOR_MAX_RMS_FRACTION * body_fit.radius_m:
-            used = root_pts.points_ca[fit.inliers]
-            var_plane = plane_normal_variance(used, c_ca, n_ca, float(fit.singular_values[1]))
+    area_weighted = False
+    wants_body = cfg.body_prior_sigma_deg > 0.0 or cfg.area_weighted
+    body_fit = _round_body(body_pts.points_ca) if est == "robust" and wants_body else None
+    if body_fit is not None:
+        used = root_pts.points_ca[fit.inliers]
+        if cfg.area_weighted:
+            # Weight each kept point by the surface it stands for (see body_prior).
+            weights = surface_area_weights(used, body_fit.center_base, min_cos=cfg.area_weight_min_cos)
+            if fit.weights is not None:
+                weights = weights * fit.weights[fit.inliers]
+            c_ca, normal, _ = weighted_plane(used, weights)
+            n_ca = orient_outward(normal, c_ca, b_ca)
+            area_weighted = True
+        if cfg.body_prior_sigma_deg > 0.0:
+            # The paper's plane normal, steadied by the body's shape (see body_prior).
+            sigma_mid = float(np.linalg.svd(used - c_ca, compute_uv=False)[1])
+            var_plane = plane_normal_variance(used, c_ca, n_ca, sigma_mid)
             # Seen obliquely, only part of the root is visible and its centroid slides toward the
             # camera: the prior is trusted less the further the root faces away from the view.
             cos_view = max(float(-n_ca @ c_ca) / float(np.linalg.norm(c_ca)), 0.3)
@@ -432,6 +475,7 @@ def perceive(
     return PerceptionResult(
         status="ok",
         reason=f"root of {body.produce or 'produce'} fitted with {fit.n_points} points ({est})"
+        + (", area-weighted" if area_weighted else "")
         + (f", body prior weight {prior_weight:.2f}" if prior_weight > 0.0 else ""),
         centroid_ca=c_ca,
         normal_ca=n_ca,

@@ -36,6 +36,7 @@ __all__ = [
     "fit_plane_svd",
     "fit_plane_robust",
     "fit_plane",
+    "weighted_plane",
     "orient_outward",
 ]
 
@@ -92,6 +93,8 @@ class PlaneFit:
         rms_residual_m: (weighted) RMS point-to-plane distance of the used points, metres.
         estimator: ``"svd"`` or ``"robust"``.
         iterations: IRLS refits run (0 for ``svd``).
+        weights: (n_input,) the final fit weight of each input point (1 for ``svd``; the Tukey
+            weight for ``robust``, 0 outside the gate).
     """
 
     centroid: NDArray[np.float64]
@@ -103,6 +106,7 @@ class PlaneFit:
     rms_residual_m: float
     estimator: Estimator
     iterations: int = 0
+    weights: NDArray[np.float64] | None = None
 
     @property
     def planarity(self) -> float:
@@ -170,6 +174,7 @@ def fit_plane_svd(points: ArrayLike) -> PlaneFit:
         inliers=np.ones(n, dtype=bool),
         rms_residual_m=float(np.sqrt(np.mean(r * r))),
         estimator="svd",
+        weights=np.ones(n),
     )
 
 
@@ -239,6 +244,8 @@ def fit_plane_robust(
     used = w > 0
     inliers = np.zeros(p.shape[0], dtype=bool)
     inliers[np.flatnonzero(gate)[used]] = True
+    weights = np.zeros(p.shape[0])
+    weights[gate] = w
     r = (pg - c) @ normal
     rms = float(np.sqrt((w * r * r).sum() / w.sum()))
     return PlaneFit(
@@ -251,7 +258,34 @@ def fit_plane_robust(
         rms_residual_m=rms,
         estimator="robust",
         iterations=done,
+        weights=weights,
     )
+
+
+def weighted_plane(
+    points: ArrayLike, weights: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Weighted least-squares plane: the weighted centroid and the normal of the ``√w``-scaled SVD.
+
+    Args:
+        points: (N, 3) points, N >= 3, metres.
+        weights: (N,) non-negative weights, at least 3 of them positive.
+
+    Returns:
+        ``(centroid (3,), unit normal (3,) of arbitrary sign, singular values (3,))``.
+
+    Raises:
+        PerceptionInputError: malformed input, negative weights or fewer than 3 positive ones.
+    """
+    p = _as_points(points)
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (p.shape[0],) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise PerceptionInputError(f"weights must be {p.shape[0]} finite non-negative values")
+    if np.count_nonzero(w) < 3:
+        raise PerceptionInputError("a weighted plane needs at least 3 points with positive weight")
+    c = (w[:, None] * p).sum(axis=0) / w.sum()
+    normal, s = _svd_normal(np.sqrt(w)[:, None] * (p - c))
+    return c, normal, s
 
 
 def fit_plane(
