@@ -164,4 +164,4 @@ class RgbdFrame:
     @property
     def depth_m(self) -> NDArray[np.float32]:
         """Depth in metres, (H, W) float32; invalid pixels are 0."""
-        return self.depth.astype(np.float32) * np.float32(self.depth_scale_m)
+        return np.multiply(self.depth, np.float32(self.depth_scale_m), dtype=np.float32)

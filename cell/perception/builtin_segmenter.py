@@ -288,7 +288,13 @@ def decode(
     h, w = logits.shape[1:]
     body_l, onion_l, root_l, core_l = (np.ascontiguousarray(ch, np.float32) for ch in logits)
     body_net = body_l > 0.0
-    labels = split_instances(body_net, _sigmoid(core_l), extend_px=1)
+    # The core probability is only read inside the bodies' box (plus the extension margin).
+    core = np.zeros_like(core_l)
+    rows, cols = np.flatnonzero(body_net.any(axis=1)), np.flatnonzero(body_net.any(axis=0))
+    if rows.size:
+        box = (slice(max(rows[0] - 2, 0), rows[-1] + 3), slice(max(cols[0] - 2, 0), cols[-1] + 3))
+        core[box] = _sigmoid(core_l[box])
+    labels = split_instances(body_net, core, extend_px=1)
     n = int(labels.max())
     if n == 0:
         return []
@@ -314,10 +320,12 @@ def decode(
     root_f = up(root_l, cv2.INTER_LINEAR)
     labels_f = up(labels, cv2.INTER_NEAREST)
 
-    flat = labels.ravel()
-    inside = np.bincount(flat, weights=body_net.ravel(), minlength=n + 1)
-    score_sum = np.bincount(flat, weights=(_sigmoid(body_l) * body_net).ravel(), minlength=n + 1)
-    onion_sum = np.bincount(flat, weights=((onion_l > 0.0) & body_net).ravel(), minlength=n + 1)
+    # Every label lies inside net_crop (the labels' box), so the sums need only that part.
+    flat = labels[net_crop].ravel()
+    in_body = body_net[net_crop]
+    inside = np.bincount(flat, weights=in_body.ravel(), minlength=n + 1)
+    score_sum = np.bincount(flat, weights=(_sigmoid(body_l[net_crop]) * in_body).ravel(), minlength=n + 1)
+    onion_sum = np.bincount(flat, weights=((onion_l[net_crop] > 0.0) & in_body).ravel(), minlength=n + 1)
     out: list[Instance] = []
     for k in range(1, n + 1):
         if inside[k] < MIN_BODY_PX:
@@ -406,16 +414,22 @@ def refine_root_by_colour(
     band = grown & ~interior & body
     if np.count_nonzero(interior) < 8 or np.count_nonzero(ring) < 8 or not band.any():
         return root
-    c = rgb.astype(np.float32)
-    total = c.sum(axis=2, keepdims=True) + 1.0
-    feat = np.concatenate([c[..., :2] / total, 0.1 * np.log(total)], axis=2)
+
+    def features(where: NDArray[np.bool_]) -> NDArray[np.float32]:
+        c = rgb[where].astype(np.float32)  # only the pixels the model needs
+        total = c.sum(axis=1, keepdims=True) + 1.0
+        return np.concatenate([c[:, :2] / total, 0.1 * np.log(total)], axis=1)
 
     def log_density(x: NDArray[np.float32], sample: NDArray[np.float32]) -> NDArray[np.float32]:
         mean, var = sample.mean(axis=0), sample.var(axis=0) + 1e-4
         return -0.5 * (((x - mean) ** 2) / var + np.log(var)).sum(axis=1)
 
-    fb = feat[band]
-    score = log_density(fb, feat[interior]) - log_density(fb, feat[ring]) + logit_weight * root_logit[band]
+    fb = features(band)
+    score = (
+        log_density(fb, features(interior))
+        - log_density(fb, features(ring))
+        + logit_weight * root_logit[band]
+    )
     out = root.copy()
     out[band] = score > 0.0
     return out

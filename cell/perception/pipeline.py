@@ -255,21 +255,42 @@ def choose_instances(
         return None
     keys = {id(b): (not _touches_border(b.mask), b.score, b.area_px) for b in bodies}
     bodies.sort(key=lambda b: keys[id(b)], reverse=True)
-    roots = [i for i in instances if i.cls == "root" and i.mask.any()]
+    roots = [(r, _box(r.mask)) for r in instances if r.cls == "root"]
+    roots = [(r, b) for r, b in roots if b is not None]
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ROOT_TOUCH_PX + 1, 2 * ROOT_TOUCH_PX + 1))
+    h, w = bodies[0].mask.shape
     for body in bodies:
         if not roots:
             break
-        grown = cv2.dilate(body.mask.view(np.uint8), kernel).view(bool)
+        bb = _box(body.mask)
+        if bb is None:
+            continue
+        # The body grown by ROOT_TOUCH_PX, in its box (widened by that much).
+        y0, x0 = max(bb[0] - ROOT_TOUCH_PX, 0), max(bb[2] - ROOT_TOUCH_PX, 0)
+        y1, x1 = min(bb[1] + ROOT_TOUCH_PX, h), min(bb[3] + ROOT_TOUCH_PX, w)
+        grown = cv2.dilate(body.mask[y0:y1, x0:x1].view(np.uint8), kernel).view(bool)
         best: tuple[int, float] = (0, -1.0)
         chosen: Instance | None = None
-        for root in roots:
-            overlap = int(np.count_nonzero(root.mask & grown))
+        for root, rb in roots:
+            ya, yb, xa, xb = max(y0, rb[0]), min(y1, rb[1]), max(x0, rb[2]), min(x1, rb[3])
+            if ya >= yb or xa >= xb:
+                continue
+            near = grown[ya - y0 : yb - y0, xa - x0 : xb - x0]
+            overlap = int(np.count_nonzero(root.mask[ya:yb, xa:xb] & near))
             if overlap > 0 and (overlap, root.score) > best:
                 best, chosen = (overlap, root.score), root
         if chosen is not None:
             return InstanceChoice(body=body, root=chosen, overlap_px=best[0])
     return InstanceChoice(body=bodies[0], root=None, overlap_px=0)
+
+
+def _box(mask: NDArray[np.bool_]) -> tuple[int, int, int, int] | None:
+    """Half-open box ``(y0, y1, x0, x1)`` of a mask's pixels, or ``None`` for an empty mask."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask[rows[0] : rows[-1] + 1].any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
 def _touches_border(mask: NDArray[np.bool_]) -> bool:
