@@ -67,8 +67,9 @@ __all__ = [
 
 PerceptionStatus = Literal["ok", "no_produce", "no_root_visible", "too_few_points"]
 
-BODY_CENTROID_MAX_POINTS: Final = 4000
-"""Body masks are subsampled to about this many pixels for the body centroid."""
+BODY_CENTROID_MAX_POINTS: Final = 2000
+"""Body masks are subsampled to about this many pixels for the body centroid and sphere fit
+(4000 gave the same accuracy on the held-out renders, for more time)."""
 ROOT_TOUCH_PX: Final = 2
 """A root touching the body within this many pixels counts as intersecting it."""
 _BODY_PRIOR_MAX_RMS_FRACTION: Final = 0.10

@@ -147,7 +147,8 @@ def run(args: argparse.Namespace) -> int:
     meta.extra["init"] = args.init
     meta.extra["command"] = (
         f"rog-cell train-segmenter --epochs {args.epochs} --scenes {args.scenes} --seed {args.seed} "
-        f"--threads {args.threads}" + ("" if args.init == "scratch" else f" --from {args.init}")
+        f"--lr {args.lr:g} --batch-size {args.batch_size} --threads {args.threads}"
+        + ("" if args.init == "scratch" else f" --from {args.init}")
     )
     meta.extra["wall_seconds"] = round(time.perf_counter() - t0, 1)
     save_checkpoint(out, result.net, meta)
