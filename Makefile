@@ -41,6 +41,7 @@ bench: $(STAMP)
 	@$(BIN)/python bench/kinematics.py
 	@$(BIN)/python bench/perception.py
 	@$(BIN)/python bench/cell.py
+	@$(BIN)/python bench/planning.py
 	@$(BIN)/python bench/api.py
 	@$(BIN)/python bench/fr5_driver.py
 

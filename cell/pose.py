@@ -64,9 +64,32 @@ def _as_array(value: ArrayLike, shape: tuple[int, ...], what: str) -> NDArray[np
         raise PoseError(f"{what}: not numeric ({exc})") from None
     if arr.shape != shape:
         raise PoseError(f"{what}: expected shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise PoseError(f"{what}: contains NaN or infinity")
     return arr
+
+
+def _rotation_defects(rows: list[list[float]]) -> tuple[float, float]:
+    """``(max |R^T R - I|, det R)`` of a 3x3 rotation given as rows of Python floats."""
+    (xx, yx, zx), (xy, yy, zy), (xz, yz, zz) = (r[:3] for r in rows[:3])
+    err = max(
+        abs(xx * xx + xy * xy + xz * xz - 1.0),
+        abs(yx * yx + yy * yy + yz * yz - 1.0),
+        abs(zx * zx + zy * zy + zz * zz - 1.0),
+        abs(xx * yx + xy * yy + xz * yz),
+        abs(xx * zx + xy * zy + xz * zz),
+        abs(yx * zx + yy * zy + yz * zz),
+    )
+    det = xx * (yy * zz - yz * zy) - yx * (xy * zz - xz * zy) + zx * (xy * yz - xz * yy)
+    return err, det
+
+
+def _check_rotation_rows(rows: list[list[float]], what: str) -> None:
+    err, det = _rotation_defects(rows)
+    if err > ORTHONORMAL_TOL:
+        raise PoseError(f"{what}: not orthonormal (max |R^T R - I| = {err:.3g})")
+    if abs(det - 1.0) > ORTHONORMAL_TOL:
+        raise PoseError(f"{what}: not a proper rotation (det = {det:.6g}, expected +1)")
 
 
 def validate_rotation(R: ArrayLike, *, what: str = "rotation") -> NDArray[np.float64]:
@@ -76,21 +99,24 @@ def validate_rotation(R: ArrayLike, *, what: str = "rotation") -> NDArray[np.flo
     (``det R = +1``).
     """
     arr = _as_array(R, (3, 3), what)
-    err = float(np.max(np.abs(arr.T @ arr - np.eye(3))))
-    if err > ORTHONORMAL_TOL:
-        raise PoseError(f"{what}: not orthonormal (max |R^T R - I| = {err:.3g})")
-    det = float(np.linalg.det(arr))
-    if abs(det - 1.0) > ORTHONORMAL_TOL:
-        raise PoseError(f"{what}: not a proper rotation (det = {det:.6g}, expected +1)")
+    _check_rotation_rows(arr.tolist(), what)
     return arr
 
 
 def validate_transform(T: ArrayLike, *, what: str = "transform") -> NDArray[np.float64]:
     """Return ``T`` as a (4, 4) float array after checking rotation, translation and last row."""
     arr = _as_array(T, (4, 4), what)
-    if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
-        raise PoseError(f"{what}: last row must be [0, 0, 0, 1], got {arr[3].tolist()}")
-    validate_rotation(arr[:3, :3], what=f"{what} rotation")
+    rows = arr.tolist()
+    last = rows[3]
+    # np.allclose(last, [0, 0, 0, 1], atol=1e-9) with its default rtol = 1e-5, in scalars.
+    if not (
+        abs(last[0]) <= 1e-9
+        and abs(last[1]) <= 1e-9
+        and abs(last[2]) <= 1e-9
+        and abs(last[3] - 1.0) <= 1e-9 + 1e-5
+    ):
+        raise PoseError(f"{what}: last row must be [0, 0, 0, 1], got {last}")
+    _check_rotation_rows(rows, f"{what} rotation")
     return arr
 
 

@@ -11,7 +11,8 @@ controller tool 0), ``g`` = gripper TCP; joints are (6,) radians.
 * FK: :func:`fk_flange` (closed form, fast), :func:`fk_flange_batch` ((N, 6) -> (N, 4, 4)),
   :func:`fk_flange_pin` (Pinocchio), :func:`fk_tcp`; Jacobian: :func:`jacobian_flange`.
 * Closed-form IK: :func:`ik_all` (every branch, (k, 6)), :func:`ik_nearest` (the in-limit solution
-  nearest the current joints, an :class:`IkResult`), and their ``_tcp`` variants.
+  nearest the current joints, an :class:`IkResult`), and their ``_tcp`` variants;
+  :func:`ik_branches` + :func:`ik_nearest_of` solve a pose once for several reference joints.
 * Iterative IK: :func:`clik` (Pinocchio damped least squares, a :class:`ClikResult`).
 
 This package does not plan motions (see :mod:`rog_cell.cell.motion`) or check collisions.
@@ -22,6 +23,7 @@ from ._fk import (
     JacobianFrame,
     fk_flange,
     fk_flange_batch,
+    fk_flange_closed_batch,
     fk_flange_pin,
     fk_tcp,
     jacobian_flange,
@@ -32,11 +34,14 @@ from ._ik import (
     IK_ROTATION_TOL_RAD,
     SHOULDER_SINGULAR_M,
     WRIST_SINGULAR_SIN,
+    IkBranches,
     IkReason,
     IkResult,
     ik_all,
     ik_all_tcp,
+    ik_branches,
     ik_nearest,
+    ik_nearest_of,
     ik_nearest_tcp,
     joint_distance,
 )
@@ -63,6 +68,7 @@ __all__ = [
     "DhParams",
     "Fr5Data",
     "Fr5Model",
+    "IkBranches",
     "IkReason",
     "IkResult",
     "JacobianFrame",
@@ -73,11 +79,14 @@ __all__ = [
     "clik",
     "fk_flange",
     "fk_flange_batch",
+    "fk_flange_closed_batch",
     "fk_flange_pin",
     "fk_tcp",
     "ik_all",
     "ik_all_tcp",
+    "ik_branches",
     "ik_nearest",
+    "ik_nearest_of",
     "ik_nearest_tcp",
     "jacobian_flange",
     "joint_distance",

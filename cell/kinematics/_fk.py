@@ -5,7 +5,8 @@ Three FK implementations, kept in agreement by the tests:
 * :func:`fk_flange`: closed-form UR-structure FK in scalar ``math`` (the fast single-pose path,
   also the check inside the closed-form IK);
 * :func:`fk_flange_batch`: the generic standard-DH product ``T_0_6 = prod Rz(q_i) Tz(d_i)
-  Tx(a_i) Rx(alpha_i)`` vectorised over ``(N, 6)`` joint arrays;
+  Tx(a_i) Rx(alpha_i)`` vectorised over ``(N, 6)`` joint arrays (and
+  :func:`fk_flange_closed_batch`, the closed form vectorised, for speed);
 * :func:`fk_flange_pin`: Pinocchio ``framesForwardKinematics`` on the URDF model.
 
 All poses are ``T_base_x`` (4, 4) in metres; joint vectors are (6,) in radians.
@@ -27,6 +28,7 @@ __all__ = [
     "validate_joints",
     "fk_flange",
     "fk_flange_batch",
+    "fk_flange_closed_batch",
     "fk_flange_pin",
     "fk_tcp",
     "jacobian_flange",
@@ -178,6 +180,58 @@ def fk_flange_batch(model: Fr5Model, Q: ArrayLike) -> NDArray[np.float64]:
         A[:, 2, 3] = dh.d[i]
         A[:, 3, 3] = 1.0
         T = T @ A
+    return T
+
+
+def fk_flange_closed_batch(model: Fr5Model, Q: ArrayLike) -> NDArray[np.float64]:
+    """Flange poses ``T_base_co`` (N, 4, 4) of joint rows ``Q`` (N, 6) rad: the closed form of
+    :func:`fk_flange` vectorised over the rows (faster than the generic DH product of
+    :func:`fk_flange_batch` for the per-sample checks of straight segments).
+
+    Raises:
+        JointVectorError: ``Q`` is not a finite (N, 6) array.
+    """
+    Qa = np.asarray(Q, dtype=np.float64)
+    if Qa.ndim != 2 or Qa.shape[1] != 6:
+        raise JointVectorError(f"Q: expected shape (N, 6), got {Qa.shape}")
+    if not np.isfinite(Qa).all():
+        raise JointVectorError("Q: contains NaN or infinity")
+    d1, a2, a3, d4, d5, d6 = _dh_tuple(model)
+    q1, q2, q3, q4, q5, q6 = Qa.T
+    q23 = q2 + q3
+    q234 = q23 + q4
+    c1, s1 = np.cos(q1), np.sin(q1)
+    c234, s234 = np.cos(q234), np.sin(q234)
+    c5, s5 = np.cos(q5), np.sin(q5)
+    c6, s6 = np.cos(q6), np.sin(q6)
+    c5c6 = c5 * c6
+    c5s6 = c5 * s6
+    # columns of R_1_6 (frame-1 components), as in _fk_scalar
+    xx = c5c6 * c234 - s6 * s234
+    xy = c5c6 * s234 + s6 * c234
+    xz = s5 * c6
+    yx = -c5s6 * c234 - c6 * s234
+    yy = -c5s6 * s234 + c6 * c234
+    yz = -s5 * s6
+    zx = -s5 * c234
+    zy = -s5 * s234
+    px = a2 * np.cos(q2) + a3 * np.cos(q23) + d5 * s234 + d6 * zx
+    py = a2 * np.sin(q2) + a3 * np.sin(q23) - d5 * c234 + d6 * zy
+    pz = d4 + d6 * c5
+    T = np.zeros((Qa.shape[0], 4, 4))
+    T[:, 0, 0] = c1 * xx + s1 * xz
+    T[:, 0, 1] = c1 * yx + s1 * yz
+    T[:, 0, 2] = c1 * zx + s1 * c5
+    T[:, 1, 0] = s1 * xx - c1 * xz
+    T[:, 1, 1] = s1 * yx - c1 * yz
+    T[:, 1, 2] = s1 * zx - c1 * c5
+    T[:, 2, 0] = xy
+    T[:, 2, 1] = yy
+    T[:, 2, 2] = zy
+    T[:, 0, 3] = c1 * px + s1 * pz
+    T[:, 1, 3] = s1 * px - c1 * pz
+    T[:, 2, 3] = py + d1
+    T[:, 3, 3] = 1.0
     return T
 
 

@@ -57,9 +57,12 @@ __all__ = [
     "IK_ROTATION_TOL_RAD",
     "WRIST_SINGULAR_SIN",
     "SHOULDER_SINGULAR_M",
+    "IkBranches",
     "ik_all",
     "ik_all_tcp",
+    "ik_branches",
     "ik_nearest",
+    "ik_nearest_of",
     "ik_nearest_tcp",
     "joint_distance",
 ]
@@ -221,15 +224,16 @@ def _weights(weights: ArrayLike | None) -> list[float] | None:
 
 def _solve(
     model: Fr5Model, rows: list[list[float]], q6_hint: float, only: int | None = None
-) -> tuple[list[_Raw], float | None]:
+) -> tuple[list[_Raw], float | None, bool]:
     """Every analytic branch that reproduces the pose (principal-ish angles, limits ignored).
 
     With ``only`` (a branch index ``4 i1 + 2 i5 + i3``) just that branch is solved (about an
     eighth of the work; used to track a continuous path on one branch).
 
     Returns:
-        ``(branches, h)``: raw branch tuples ``(q1..q6, branch, |s5|, |s3|)`` and the shoulder
-        offset ``h`` (m), ``None`` when the wrist centre is inside the d4 cylinder.
+        ``(branches, h, hinted)``: raw branch tuples ``(q1..q6, branch, |s5|, |s3|)``, the
+        shoulder offset ``h`` (m, ``None`` when the wrist centre is inside the d4 cylinder), and
+        whether ``q6_hint`` was used (a wrist singularity: then the branches depend on it).
     """
     dh = model.dh
     d1 = dh.d[0]
@@ -250,7 +254,7 @@ def _solve(
     h2 = wx * wx + wy * wy - d4 * d4
     if h2 < 0.0:
         if h2 < -2.0 * d4 * _CLAMP_TOL:
-            return [], None
+            return [], None, False
         h2 = 0.0
     h = math.sqrt(h2)
     psi = math.atan2(wy, wx) + _HALF_PI
@@ -260,6 +264,7 @@ def _solve(
     a2sq_a3sq = a2 * a2 + a3 * a3
     two_a2a3 = 2.0 * a2 * a3
     out: list[_Raw] = []
+    hinted = False
     o1 = o5 = o3 = -1
     if only is not None:
         o1, o5, o3 = only // 4, (only // 2) % 2, only % 2
@@ -296,6 +301,7 @@ def _solve(
                 q6 = math.atan2(yz1, -xz1)
             else:
                 q6 = q6_hint
+                hinted = True
             c6 = math.cos(q6)
             s6 = math.sin(q6)
             # 4. q234 from x4, joint-4 origin from z4
@@ -348,7 +354,7 @@ def _solve(
                 if e_r > _ROT_TOL2:
                     continue
                 out.append((q1, q2, q3, q4, q5, q6, 4 * i1 + 2 * i5 + i3, abs(s5), abs(s3)))
-    return out, h
+    return out, h, hinted
 
 
 def _representatives(v: float, lo: float, hi: float) -> list[float]:
@@ -430,7 +436,7 @@ def ik_all(
         PoseError: ``T_base_co`` is not a finite rigid transform.
     """
     rows = _pose_rows(T_base_co, "T_base_co")
-    raw, _ = _solve(model, rows, float(q6_free))
+    raw, _, _ = _solve(model, rows, float(q6_free))
     if within_limits:
         sols = [v for r in raw for v in _in_limit_variants(model, r)]
     else:
@@ -513,13 +519,73 @@ def ik_nearest(
     ref = _joint_list(q_ref, "q_ref")
     w = _weights(weights)
     if branch is not None and branch >= 0:
-        raw, h = _solve(model, rows, ref[5], only=branch)
+        raw, h, _ = _solve(model, rows, ref[5], only=branch)
         if raw:
             result = _nearest_of(model, raw, h, ref, w, reject_singular)
             if result.ok:
                 return result
-    raw, h = _solve(model, rows, ref[5])
+    raw, h, _ = _solve(model, rows, ref[5])
     return _nearest_of(model, raw, h, ref, w, reject_singular)
+
+
+@dataclass(frozen=True, slots=True)
+class IkBranches:
+    """Every analytic branch of one flange pose, solved once (joint limits not applied yet).
+
+    Off the wrist singularity the branches do not depend on the reference joints, so
+    :func:`ik_nearest_of` picks the in-limit solution nearest any number of references without
+    solving again (exactly what :func:`ik_nearest` would return for each); at the wrist
+    singularity (q6 free, taken from the reference) it solves again for each reference.
+
+    Attributes:
+        rows: the validated pose ``T_base_co`` (m), as rows of floats.
+        raw: the raw branches (see :func:`_solve`).
+        shoulder_offset_m: distance of the wrist centre from the j1 axis, m (``None``: unreachable).
+        hinted: whether the branches depend on the reference (wrist singularity).
+        variants: the in-limit ``2 pi`` variants of each raw branch.
+    """
+
+    rows: list[list[float]]
+    raw: list[_Raw]
+    shoulder_offset_m: float | None
+    hinted: bool
+    variants: list[Sequence[Sequence[float]]]
+
+
+def ik_branches(model: Fr5Model, T_base_co: ArrayLike) -> IkBranches:
+    """Solve every branch of the flange pose ``T_base_co`` (4, 4, m) once, for :func:`ik_nearest_of`.
+
+    Raises:
+        PoseError: ``T_base_co`` is not a finite rigid transform.
+    """
+    rows = _pose_rows(T_base_co, "T_base_co")
+    raw, h, hinted = _solve(model, rows, 0.0)
+    return IkBranches(rows, raw, h, hinted, [_in_limit_variants(model, r) for r in raw])
+
+
+def ik_nearest_of(
+    model: Fr5Model,
+    branches: IkBranches,
+    q_ref: ArrayLike,
+    *,
+    weights: ArrayLike | None = None,
+    reject_singular: bool = False,
+) -> IkResult:
+    """:func:`ik_nearest` of the pose ``branches`` was solved for, from its branches.
+
+    The same result as ``ik_nearest(model, T_base_co, q_ref, weights=..., reject_singular=...)``.
+
+    Raises:
+        JointVectorError: ``q_ref`` or ``weights`` is malformed.
+    """
+    ref = _joint_list(q_ref, "q_ref")
+    w = _weights(weights)
+    if branches.hinted:  # q6 follows the reference at the wrist singularity: solve with it
+        raw, h, _ = _solve(model, branches.rows, ref[5])
+        return _nearest_of(model, raw, h, ref, w, reject_singular)
+    return _nearest_of(
+        model, branches.raw, branches.shoulder_offset_m, ref, w, reject_singular, branches.variants
+    )
 
 
 def _nearest_of(
@@ -529,8 +595,13 @@ def _nearest_of(
     ref: list[float],
     w: list[float] | None,
     reject_singular: bool,
+    variants_of: list[Sequence[Sequence[float]]] | None = None,
 ) -> IkResult:
-    """The in-limit variant of the raw branches nearest ``ref`` (see :func:`ik_nearest`)."""
+    """The in-limit variant of the raw branches nearest ``ref`` (see :func:`ik_nearest`).
+
+    ``variants_of[i]``: the in-limit variants of ``raw[i]`` when already known (they do not
+    depend on ``ref``).
+    """
     if not raw:
         return IkResult(False, None, "unreachable", -1, None, 0, 0, None, h, False)
     shoulder_singular = h is not None and h < SHOULDER_SINGULAR_M
@@ -547,10 +618,13 @@ def _nearest_of(
         w0 = w1 = w2 = w3 = w4 = w5 = 1.0
     else:
         w0, w1, w2, w3, w4, w5 = w
-    for r in raw:
-        if single:
+    for i, r in enumerate(raw):
+        variants: Sequence[Sequence[float]]
+        if variants_of is not None:
+            variants = variants_of[i]
+        elif single:
             one = _single_variant(r, lo, hi)
-            variants: Sequence[Sequence[float]] = () if one is None else (one,)
+            variants = () if one is None else (one,)
         else:
             variants = _in_limit_variants(model, r)
         n_sol += len(variants)

@@ -375,19 +375,24 @@ def _track(
     q_prev = q_start
     k_prev = 0
     branch_prev: int | None = None
-    tracks_branch = "branch" in inspect.signature(kinematics.ik_nearest).parameters
-    for i, k in enumerate(knots):
-        k = int(k)
+    tracks_branch = _tracks_branch(kinematics)
+    T_tcp_co = geometry.T_tcp_co
+    for i, k in enumerate(knots.tolist()):
         tk = float(t[k])
-        T_k = poses[k] @ geometry.T_tcp_co
+        T_k = poses[k] @ T_tcp_co
         ik = (
             kinematics.ik_nearest(T_k, q_prev, branch=branch_prev)
             if tracks_branch
             else kinematics.ik_nearest(T_k, q_prev)
         )
-        if step > 1 and (
-            not ik.ok or ik.q is None or np.max(np.abs(ik.q - q_prev)) > options.branch_jump_rad * step
-        ):
+        # Scalar per-knot checks (the same values as the array forms, without array overhead).
+        jump: list[float] = []
+        max_jump = 0.0
+        if ik.ok and ik.q is not None:
+            qk = np.asarray(ik.q, dtype=np.float64)
+            jump = [abs(a - b) for a, b in zip(qk.tolist(), q_prev.tolist(), strict=True)]
+            max_jump = max(jump)
+        if step > 1 and (not ik.ok or ik.q is None or max_jump > options.branch_jump_rad * step):
             # Diagnose the failure precisely (which joint, when) with IK on every sample.
             return _track(profile, geometry, q_start, kinematics, joint_limits, options, stride=1)
         if not ik.ok or ik.q is None:
@@ -397,11 +402,10 @@ def _track(
             return _fail(
                 _ik_failure_reason(ik.reason), f"no IK solution at t={tk:.3f} s ({ik.reason})", time_s=tk
             )
-        qk = np.asarray(ik.q, dtype=np.float64)
-        singular = _singular(qk[None, :], options)
-        if singular is not None:
-            j, value = singular[0], singular[2]
-            return _singular_failure(j, value, options, tk)
+        for j in (4, 2):  # _singular of this one sample
+            value = abs(math.sin(float(qk[j])))
+            if value < options.singular_sin:
+                return _singular_failure(j, value, options, tk)
         shoulder = getattr(ik, "shoulder_offset_m", None)
         if shoulder is not None and shoulder < options.shoulder_singular_m:
             return _fail(
@@ -410,9 +414,8 @@ def _track(
                 joint=0,
                 time_s=tk,
             )
-        jump = np.abs(qk - q_prev)
-        j = int(np.argmax(jump))
-        if jump[j] > options.branch_jump_rad * max(1, k - k_prev):
+        j = jump.index(max_jump)  # the first largest, as argmax
+        if max_jump > options.branch_jump_rad * max(1, k - k_prev):
             # A wrist that spins next to a singularity is the singularity, not a branch choice.
             near = _singular(
                 np.vstack([q_prev, qk]), replace(options, singular_sin=2.0 * options.singular_sin)
@@ -498,6 +501,21 @@ def _track(
     )
 
 
+_BRANCH_AWARE: dict[object, bool] = {}
+
+
+def _tracks_branch(kinematics: LineKinematics) -> bool:
+    """Whether ``kinematics.ik_nearest`` takes a ``branch`` hint (cached per method)."""
+    method = kinematics.ik_nearest
+    key = getattr(method, "__func__", None)
+    cached = _BRANCH_AWARE.get(key) if key is not None else None
+    if cached is None:
+        cached = "branch" in inspect.signature(method).parameters
+        if key is not None:
+            _BRANCH_AWARE[key] = cached
+    return cached
+
+
 def _singular(q: NDArray[np.float64], options: LineOptions) -> tuple[int, int, float] | None:
     """``(joint, sample, |sin q|)`` of the first wrist (q5) or elbow (q3) sample too near singular."""
     for j in (4, 2):
@@ -531,9 +549,8 @@ def _derivatives(q: NDArray[np.float64], rate_hz: float) -> tuple[NDArray[np.flo
     if q.shape[0] < 3:
         return np.zeros_like(q), np.zeros_like(q)
     dt = 1.0 / rate_hz
-    qd = np.gradient(q, dt, axis=0)
-    qd[0] = 0.0
-    qd[-1] = 0.0
+    qd = np.zeros_like(q)
+    qd[1:-1] = (q[2:] - q[:-2]) / (2.0 * dt)  # np.gradient's interior formula
     qdd = np.zeros_like(q)
     qdd[1:-1] = (q[2:] - 2.0 * q[1:-1] + q[:-2]) / dt**2
     return qd, qdd

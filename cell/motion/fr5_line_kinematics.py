@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..config import MotionConfig
-from ..kinematics import Fr5Model, IkResult, fk_flange, fk_flange_batch, ik_nearest
+from ..kinematics import Fr5Model, IkResult, fk_flange, fk_flange_closed_batch, ik_nearest
 from .limits import JointLimits
 
 __all__ = ["Fr5LineKinematics", "fr5_joint_limits"]
@@ -35,8 +35,8 @@ class Fr5LineKinematics:
         return fk_flange(self.model, q)
 
     def fk_batch(self, q: ArrayLike) -> NDArray[np.float64]:
-        """``T_base_co`` (N, 4, 4), m, of joint rows ``q`` (N, 6), rad."""
-        return fk_flange_batch(self.model, q)
+        """``T_base_co`` (N, 4, 4), m, of joint rows ``q`` (N, 6), rad (closed form, vectorised)."""
+        return fk_flange_closed_batch(self.model, q)
 
     def ik_nearest(self, T_base_co: ArrayLike, q_ref: ArrayLike, *, branch: int | None = None) -> IkResult:
         """The in-limit IK solution of the flange pose ``T_base_co`` nearest ``q_ref`` (rad).

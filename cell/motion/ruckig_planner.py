@@ -24,6 +24,7 @@ This module knows nothing about robots, frames or sampling rates.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -38,6 +39,19 @@ __all__ = ["BoundaryState", "RuckigSegment", "calculate", "POSITION_LIMIT_TOL"]
 
 POSITION_LIMIT_TOL = 1e-9
 """Slack, in the position unit, allowed between a trajectory extremum and its limit (round-off)."""
+
+
+_ZEROS: dict[int, NDArray[np.float64]] = {}
+
+
+def _zeros(n: int) -> NDArray[np.float64]:
+    """A shared read-only zero vector of size ``n``."""
+    z = _ZEROS.get(n)
+    if z is None:
+        z = np.zeros(n)
+        z.setflags(write=False)
+        _ZEROS[n] = z
+    return z
 
 
 @dataclass(frozen=True)
@@ -62,8 +76,9 @@ class BoundaryState:
         object.__setattr__(self, "position", as_joint_vector(pos, "boundary position", size=n))
         for name in ("velocity", "acceleration"):
             value = getattr(self, name)
-            vec = np.zeros(n) if value is None else value
-            object.__setattr__(self, name, as_joint_vector(vec, f"boundary {name}", size=n))
+            # Rest (the usual case) shares one read-only zero vector per size.
+            vec = _zeros(n) if value is None else as_joint_vector(value, f"boundary {name}", size=n)
+            object.__setattr__(self, name, vec)
 
     @property
     def dofs(self) -> int:
@@ -75,7 +90,8 @@ class RuckigSegment:
     """One computed, time-synchronised ruckig trajectory from a start to a target state.
 
     Read-only after construction. ``at_time`` beyond ``duration`` returns the target state
-    (ruckig's behaviour), before 0 the start state.
+    (ruckig's behaviour), before 0 the start state. The exact position extrema are computed on
+    first use (a position-limit check, or reading ``position_min`` and the like).
     """
 
     def __init__(self, trajectory: Trajectory, start: BoundaryState, target: BoundaryState) -> None:
@@ -86,19 +102,40 @@ class RuckigSegment:
         """The target state it reaches at ``duration``."""
         self.duration = float(trajectory.duration)
         """Length of the segment, s."""
-        lo, hi, t_lo, t_hi = _position_extrema(trajectory, start.dofs)
-        self.position_min = lo
+        self._extrema: tuple[NDArray[np.float64], ...] | None = None
+
+    def _exact_extrema(self) -> tuple[NDArray[np.float64], ...]:
+        if self._extrema is None:
+            arrays = _position_extrema(self._trajectory, self.start.dofs)
+            for arr in arrays:
+                arr.setflags(write=False)
+            self._extrema = arrays
+        return self._extrema
+
+    @property
+    def position_min(self) -> NDArray[np.float64]:
         """(n,) lowest position each DoF reaches (exact, from the profile phases), same unit as input."""
-        self.position_max = hi
+        return self._exact_extrema()[0]
+
+    @property
+    def position_max(self) -> NDArray[np.float64]:
         """(n,) highest position each DoF reaches."""
-        self.time_of_min = t_lo
+        return self._exact_extrema()[1]
+
+    @property
+    def time_of_min(self) -> NDArray[np.float64]:
         """(n,) when each DoF reaches its lowest position, s."""
-        self.time_of_max = t_hi
+        return self._exact_extrema()[2]
+
+    @property
+    def time_of_max(self) -> NDArray[np.float64]:
         """(n,) when each DoF reaches its highest position, s."""
-        self.independent_min_durations = np.array(trajectory.independent_min_durations, dtype=np.float64)
+        return self._exact_extrema()[3]
+
+    @property
+    def independent_min_durations(self) -> NDArray[np.float64]:
         """(n,) the fastest time each DoF alone would need, s (the longest sets ``duration``)."""
-        for arr in (self.position_min, self.position_max, self.time_of_min, self.time_of_max):
-            arr.setflags(write=False)
+        return np.array(self._trajectory.independent_min_durations, dtype=np.float64)
 
     @property
     def dofs(self) -> int:
@@ -115,11 +152,21 @@ class RuckigSegment:
     def sample(
         self, times: ArrayLike
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """Positions, velocities, accelerations, each (N, n), at the (N,) times ``times`` (s)."""
-        ts = np.asarray(times, dtype=np.float64).reshape(-1)
-        out = np.empty((3, ts.size, self.dofs), dtype=np.float64)
-        for k, t in enumerate(ts):
-            out[0, k], out[1, k], out[2, k] = self.at_time(float(t))
+        """Positions, velocities, accelerations, each (N, n), at the (N,) times ``times`` (s).
+
+        The same values as :meth:`at_time` at each time, gathered without per-sample arrays.
+        """
+        ts = np.asarray(times, dtype=np.float64).reshape(-1).tolist()
+        at_time = self._trajectory.at_time
+        duration = self.duration
+        start = (self.start.position.tolist(), self.start.velocity.tolist(), self.start.acceleration.tolist())
+        states = (start if t <= 0.0 else at_time(t if t < duration else duration) for t in ts)
+        flat = np.fromiter(
+            itertools.chain.from_iterable(itertools.chain.from_iterable(states)),
+            dtype=np.float64,
+            count=3 * self.dofs * len(ts),
+        )
+        out = flat.reshape(len(ts), 3, self.dofs).transpose(1, 0, 2).copy()
         return out[0], out[1], out[2]
 
 
@@ -187,6 +234,32 @@ def _position_extrema(
         lo[d], t_lo[d] = min((b[0], b[1]) for b in best)
         hi[d], t_hi[d] = max((b[2], b[3]) for b in best)
     return lo, hi, t_lo, t_hi
+
+
+def _inside_by_bound(trajectory: Trajectory, lower: list[float], upper: list[float]) -> bool:
+    """Whether a cheap bound proves every DoF stays inside ``[lower, upper]`` (same unit).
+
+    In a constant-jerk phase of length ``T`` starting at ``(p, v, a)`` with jerk ``j``,
+    ``|x(τ) - p| <= T (|v| + T (|a|/2 + T |j|/6))``. When every phase's interval lies inside the
+    range, so do the exact extrema (computed with round-off far below
+    :data:`POSITION_LIMIT_TOL`), and the exact check would pass. ``False`` means "not proven"
+    (a brake pre-phase, no motion, or an interval reaching a limit): then the exact extrema decide.
+    """
+    for d, profile in enumerate(trajectory.profiles[0]):
+        if profile.brake.duration > 0.0:
+            return False
+        lo, hi = lower[d], upper[d]
+        moved = False
+        for dur, p, v, a, j in zip(profile.t, profile.p, profile.v, profile.a, profile.j, strict=False):
+            if dur <= 0.0:
+                continue
+            moved = True
+            reach = dur * (abs(v) + dur * (abs(a) / 2.0 + dur * abs(j) / 6.0))
+            if p - reach < lo or p + reach > hi:
+                return False
+        if not moved:
+            return False
+    return True
 
 
 def _new_generator(dofs: int) -> Ruckig:
@@ -301,8 +374,17 @@ def calculate(
 def _check_position_extrema(
     segment: RuckigSegment, position_lower: ArrayLike | None, position_upper: ArrayLike | None
 ) -> None:
-    """Raise :class:`PositionLimitError` for the first DoF whose exact extrema leave the range."""
+    """Raise :class:`PositionLimitError` for the first DoF whose exact extrema leave the range.
+
+    The exact extrema are computed only when the cheap phase bound (:func:`_inside_by_bound`)
+    does not already prove both limits are kept.
+    """
     n = segment.dofs
+    if position_lower is not None and position_upper is not None:
+        lower_v = as_joint_vector(position_lower, "position lower limit", size=n)
+        upper_v = as_joint_vector(position_upper, "position upper limit", size=n)
+        if _inside_by_bound(segment._trajectory, lower_v.tolist(), upper_v.tolist()):
+            return
     if position_lower is not None:
         lower = as_joint_vector(position_lower, "position lower limit", size=n)
         below = np.flatnonzero(segment.position_min < lower - POSITION_LIMIT_TOL)

@@ -32,7 +32,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..config import FingerGeometryConfig, PlanningConfig, ProduceProfile
-from ..pose import rot_z
 from .target import BodyEstimate, PickTarget, frame_from_z, target_frame
 
 __all__ = ["GraspMode", "GraspReject", "GraspCandidate", "GraspCheck", "grasp_candidates", "check_grasp"]
@@ -71,17 +70,47 @@ class GraspCheck:
     detail: str = ""
 
 
-def _rotation_about(axis: NDArray[np.float64], angle: float) -> NDArray[np.float64]:
-    a = axis / np.linalg.norm(axis)
-    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+def _skew(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The cross-product matrix ``[a]×`` of a 3-vector."""
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+_EYE4 = np.eye(4)
 
 
 def _pose(R: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray[np.float64]:
-    T = np.eye(4)
+    T = _EYE4.copy()
     T[:3, :3] = R
     T[:3, 3] = p
     return T
+
+
+def _finger_box(
+    opening_m: float, fingers: FingerGeometryConfig, back_m: float = 0.0
+) -> tuple[float, float, tuple[float, float, float]]:
+    """One finger volume in g: ``(|x| of its centre, z of its centre, half extents)``, m.
+
+    The two fingers sit at ``(±x, 0, z)``; ``back_m`` sweeps the box back along −z_g.
+    """
+    half_x = fingers.thickness_m / 2.0
+    x_c = opening_m / 2.0 + half_x
+    z_tip = fingers.pad_height_m / 2.0
+    z_root = z_tip - fingers.length_m - back_m
+    return x_c, (z_tip + z_root) / 2.0, (half_x, fingers.width_m / 2.0, (z_tip - z_root) / 2.0)
+
+
+def _fingers_lowest_z(
+    T: NDArray[np.float64], opening_m: float, fingers: FingerGeometryConfig
+) -> tuple[float, float]:
+    """Lowest base z (m) of the +x_g and the −x_g finger box of a gripper at ``T`` opened ``opening_m``.
+
+    A box corner ``c + s·h`` (signs ``s``) is at ``z = t_z + Σ_j R_zj (c_j + s_j h_j)``; the
+    lowest corner takes ``s_j = −sign(R_zj)``.
+    """
+    r0, r1, r2, tz = T[2].tolist()
+    x_c, z_c, (h0, h1, h2) = _finger_box(opening_m, fingers)
+    low = tz + r2 * z_c - (abs(r0) * h0 + abs(r1) * h1 + abs(r2) * h2)  # the centres' y is 0
+    return low + r0 * x_c, low - r0 * x_c
 
 
 def _clear_of_table(
@@ -95,11 +124,7 @@ def _clear_of_table(
     """
     limit = planning.table.height_m + planning.table_clearance_m + 0.001
     lowest = min(
-        min(
-            float(_box_corners(T, centre, half)[:, 2].min())
-            for centre, half in _finger_boxes(T, stroke_m, planning.fingers)
-        ),
-        _body_cylinder_lowest_z(T, planning.fingers),
+        *_fingers_lowest_z(T, stroke_m, planning.fingers), _body_cylinder_lowest_z(T, planning.fingers)
     )
     lift = limit - lowest
     if 0.0 < lift <= 0.5 * body.radius_m:
@@ -124,33 +149,39 @@ def grasp_candidates(
         return
 
     # Top-down: closing axis perpendicular to the horizontal projection of n.
-    n_h = np.array([n[0], n[1], 0.0])
-    if np.linalg.norm(n_h) < math.sin(math.radians(planning.near_vertical_deg)):
-        x0 = rot_z(math.radians(planning.fixed_yaw_deg)) @ np.array([1.0, 0.0, 0.0])
+    n0, n1, n2 = n.tolist()
+    n_h = math.hypot(n0, n1)
+    if n_h < math.sin(math.radians(planning.near_vertical_deg)):
+        a = math.radians(planning.fixed_yaw_deg)
+        x00, x01 = math.cos(a), math.sin(a)
     else:
-        x0 = np.cross([0.0, 0.0, 1.0], n_h / np.linalg.norm(n_h))
+        x00, x01 = -n1 / n_h, n0 / n_h  # z × the horizontal direction of n
+    centre = body.center_base
+    depth = profile.grasp_depth_m
     for yaw_deg in planning.top_down_yaws_deg:
-        x = rot_z(math.radians(yaw_deg)) @ x0
-        R = frame_from_z(down, x)
-        p = body.center_base + profile.grasp_depth_m * R[:, 2]
-        T = _clear_of_table(_pose(R, p), body, planning, stroke_m)
+        a = math.radians(yaw_deg)
+        c, s = math.cos(a), math.sin(a)
+        R = frame_from_z(down, (c * x00 - s * x01, s * x00 + c * x01, 0.0))
+        T = _clear_of_table(_pose(R, centre + depth * R[:, 2]), body, planning, stroke_m)
         group = int(round(yaw_deg % 180.0))  # yaw and yaw + 180° are the same grasp
         yield GraspCandidate("top_down", f"top-down yaw {yaw_deg:+.0f}°", T, group=group)
 
     # Side: approach perpendicular to n, steepest first.
     d0 = down - (down @ n) * n
     if np.linalg.norm(d0) < 1e-6:  # n vertical: approach horizontally, away from the robot base
-        radial = np.array([body.center_base[0], body.center_base[1], 0.0])
+        radial = np.array([centre[0], centre[1], 0.0])
         d0 = radial / np.linalg.norm(radial) if np.linalg.norm(radial) > 1e-6 else np.array([1.0, 0.0, 0.0])
     d0 = d0 / np.linalg.norm(d0)
+    K = _skew(n / np.linalg.norm(n))
+    KK = K @ K
     for i, roll_deg in enumerate(planning.side_rolls_deg):
-        z = _rotation_about(n, math.radians(roll_deg)) @ d0
-        x = np.cross(z, n)
+        a = math.radians(roll_deg)
+        z0, z1, z2 = ((np.eye(3) + math.sin(a) * K + (1.0 - math.cos(a)) * KK) @ d0).tolist()
+        x = (z1 * n2 - z2 * n1, z2 * n0 - z0 * n2, z0 * n1 - z1 * n0)  # z × n
         for flip in (1.0, -1.0):
-            R = frame_from_z(z, flip * x)
-            p = body.center_base + profile.grasp_depth_m * R[:, 2]
+            R = frame_from_z((z0, z1, z2), (flip * x[0], flip * x[1], flip * x[2]))
             label = f"side roll {roll_deg:+.0f}°{' flipped' if flip < 0 else ''}"
-            T = _clear_of_table(_pose(R, p), body, planning, stroke_m)
+            T = _clear_of_table(_pose(R, centre + depth * R[:, 2]), body, planning, stroke_m)
             yield GraspCandidate("side", label, T, group=1000 + i)
 
 
@@ -158,21 +189,9 @@ def _finger_boxes(
     T_base_g: NDArray[np.float64], opening_m: float, fingers: FingerGeometryConfig, *, back_m: float = 0.0
 ) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
     """The two finger volumes as (centre in g, half extents) boxes, optionally swept back along −z_g."""
-    half_x = fingers.thickness_m / 2.0
-    x_c = opening_m / 2.0 + half_x
-    z_tip = fingers.pad_height_m / 2.0
-    z_root = z_tip - fingers.length_m - back_m
-    z_c = (z_tip + z_root) / 2.0
-    half = np.array([half_x, fingers.width_m / 2.0, (z_tip - z_root) / 2.0])
-    return [(np.array([s * x_c, 0.0, z_c]), half) for s in (1.0, -1.0)]
-
-
-def _box_corners(
-    T: NDArray[np.float64], center: NDArray[np.float64], half: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-    local = center + signs * half
-    return local @ T[:3, :3].T + T[:3, 3]
+    x_c, z_c, half = _finger_box(opening_m, fingers, back_m)
+    h = np.array(half)
+    return [(np.array([s * x_c, 0.0, z_c]), h) for s in (1.0, -1.0)]
 
 
 def _body_cylinder_lowest_z(T: NDArray[np.float64], fingers: FingerGeometryConfig) -> float:
@@ -188,6 +207,35 @@ def _body_cylinder_lowest_z(T: NDArray[np.float64], fingers: FingerGeometryConfi
     return lowest
 
 
+def _robust_extent(x: NDArray[np.float64]) -> float:
+    """``ptp(percentile(x, [1, 99]))`` (numpy's default linear method), from a partial sort.
+
+    The same index and interpolation arithmetic as ``np.percentile``, so the same value, without
+    its general-purpose overhead. 0 for no points; NaN when ``x`` holds a NaN (as numpy gives).
+    """
+    n = int(x.shape[0])
+    if n == 0:
+        return 0.0
+    picks: list[tuple[int, int, float]] = []
+    for q in (0.01, 0.99):
+        vi = (n - 1) * q
+        if vi >= n - 1:
+            picks.append((n - 1, n - 1, vi - (n - 1)))
+        else:
+            lo = math.floor(vi)
+            picks.append((lo, lo + 1, vi - lo))
+    kth = sorted({0, n - 1, *(i for pick in picks for i in pick[:2])})
+    part = np.partition(x, kth)
+    if math.isnan(part[-1]):
+        return math.nan
+    values: list[float] = []
+    for lo, hi, t in picks:
+        a, b = float(part[lo]), float(part[hi])
+        diff = b - a
+        values.append(b - diff * (1.0 - t) if t >= 0.5 else a + diff * t)
+    return max(values) - min(values)
+
+
 def check_grasp(
     candidate: GraspCandidate,
     target: PickTarget,
@@ -200,9 +248,9 @@ def check_grasp(
     T = candidate.T_base_g
     R, p = T[:3, :3], T[:3, 3]
     fingers = planning.fingers
-    local = (target.body_points_base - p) @ R  # body points in g
-    # A robust extent: the 1st–99th percentile ignores a few flying pixels on the silhouette.
-    width = float(np.ptp(np.percentile(local[:, 0], [1.0, 99.0]))) if local.shape[0] else 0.0
+    # A robust extent along x_g: the 1st–99th percentile ignores a few flying pixels on the
+    # silhouette.
+    width = _robust_extent((target.body_points_base - p) @ R[:, 0])
     if width > stroke_m - _STROKE_MARGIN_M:
         return GraspCheck(False, width, "too_wide", f"{width * 1000:.1f} mm along the closing axis > stroke")
     lo, hi = profile.diameter_range_m
@@ -222,8 +270,7 @@ def check_grasp(
     # The fingers come in pre-shaped a little wider than the produce (cell/pick.py).
     opening = min(stroke_m, width + fingers.preshape_margin_m)
     table_z = planning.table.height_m + planning.table_clearance_m
-    for centre, half in _finger_boxes(T, opening, fingers):
-        lowest = float(_box_corners(T, centre, half)[:, 2].min())
+    for lowest in _fingers_lowest_z(T, opening, fingers):  # the +x_g finger first
         if lowest < table_z:
             return GraspCheck(
                 False, width, "table_collision", f"fingertip {1000 * (lowest - table_z):+.1f} mm"
@@ -235,9 +282,20 @@ def check_grasp(
         )
 
     obstacles = target.obstacle_points_base
-    if obstacles.shape[0]:
-        local_obs = (obstacles - p) @ R
-        for centre, half in _finger_boxes(T, opening, fingers, back_m=planning.approach_distance_m):
+    if obstacles.shape[0] > 3:
+        # Both finger boxes span |y_g| <= width / 2 (+ margin): points outside that slab (with a
+        # round-off slack) cannot be in either, and more than 3 in one box are needed to reject.
+        y_axis = R[:, 1]
+        half_slab = fingers.width_m / 2.0 + _NEIGHBOUR_MARGIN_M + 1e-9
+        slab = np.abs(obstacles @ y_axis - float(p @ y_axis)) <= half_slab
+        near = obstacles[slab] - p
+        boxes = (
+            _finger_boxes(T, opening, fingers, back_m=planning.approach_distance_m)
+            if near.shape[0] > 3
+            else []
+        )
+        local_obs = near @ R
+        for centre, half in boxes:
             inside = np.all(np.abs(local_obs - centre) <= half + _NEIGHBOUR_MARGIN_M, axis=1)
             count = int(np.count_nonzero(inside))
             if count > 3:

@@ -55,17 +55,18 @@ def align_to_down(R_base_g_taught: ArrayLike, n_g: ArrayLike) -> NDArray[np.floa
     R_t = np.asarray(R_base_g_taught, dtype=np.float64)
     v = R_t @ np.asarray(n_g, dtype=np.float64)
     v = v / np.linalg.norm(v)
-    down = np.array([0.0, 0.0, -1.0])
-    axis = np.cross(v, down)
-    s = float(np.linalg.norm(axis))
-    c = float(v @ down)
+    # axis = v × (0, 0, -1) and c = v · (0, 0, -1), in scalars.
+    v0, v1, v2 = v.tolist()
+    axis = (-v1, v0, 0.0)
+    s = math.hypot(v0, v1)
+    c = -v2
     if s < 1e-12:
         if c > 0.0:
             return R_t.copy()
         # v points straight up: turn by pi about any horizontal axis (x of base).
         R_align = np.diag([1.0, -1.0, -1.0])
     else:
-        k = axis / s
+        k = (axis[0] / s, axis[1] / s, 0.0)
         K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
         angle = math.atan2(s, c)
         R_align = np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)

@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..config import CellConfig, HolderConfig, ProduceProfile
 from ..devices import Trajectory
-from ..kinematics import Fr5Model, fk_flange, ik_nearest
+from ..kinematics import Fr5Model, IkBranches, IkResult, fk_flange, ik_branches, ik_nearest, ik_nearest_of
 from ..motion import (
     CartesianLimits,
     JointLimits,
@@ -183,6 +183,28 @@ _SAME_BRANCH_RAD = 1.0
 """Largest joint change between wp4 and wp5 (a short vertical move) that counts as one IK branch."""
 
 
+class _IkCache:
+    """The analytic IK branches of each flange pose solved during one plan (keyed by its bytes).
+
+    The planner asks for some poses more than once from different reference joints (the grasp
+    in the candidate ranking and in the plan, wp4 in the yaw ranking and after wp3, ...): each
+    is solved once and the nearest in-limit solution picked per reference, which is exactly what
+    ``ik_nearest`` returns.
+    """
+
+    def __init__(self, model: Fr5Model) -> None:
+        self.model = model
+        self._branches: dict[bytes, IkBranches] = {}
+
+    def nearest(self, T_base_co: NDArray[np.float64], q_ref: NDArray[np.float64]) -> IkResult:
+        key = T_base_co.tobytes()
+        branches = self._branches.get(key)
+        if branches is None:
+            branches = ik_branches(self.model, T_base_co)
+            self._branches[key] = branches
+        return ik_nearest_of(self.model, branches, q_ref)
+
+
 def _shifted(T: NDArray[np.float64], offset_base: ArrayLike) -> NDArray[np.float64]:
     out = T.copy()
     out[:3, 3] = T[:3, 3] + np.asarray(offset_base, dtype=np.float64)
@@ -230,9 +252,11 @@ class Planner:
         T_co = self.T_base_co_observe
         return Waypoint("wp0", T_co @ self.model.T_co_g, T_co, self.q_observe.copy())
 
-    def _ik(self, name: str, T_base_g: NDArray[np.float64], q_ref: NDArray[np.float64]) -> Waypoint:
+    def _ik(
+        self, name: str, T_base_g: NDArray[np.float64], q_ref: NDArray[np.float64], cache: _IkCache
+    ) -> Waypoint:
         T_co = T_base_g @ self.model.T_g_co
-        ik = ik_nearest(self.model, T_co, q_ref)
+        ik = cache.nearest(T_co, q_ref)
         if not ik.ok or ik.q is None:
             raise _Reject("ik", str(ik.reason), f"{name}: {ik.message}")
         return Waypoint(name, T_base_g, T_co, ik.q)
@@ -284,15 +308,16 @@ class Planner:
         p_g_star: NDArray[np.float64],
         R_taught_g: NDArray[np.float64],
         n_base: NDArray[np.float64],
+        cache: _IkCache,
     ) -> float:
         """Seconds the slowest joint needs from ``q0`` to the grasp and on to the holder (IK only)."""
         T_g2 = candidate.T_base_g
-        ik1 = ik_nearest(self.model, T_g2 @ self.model.T_g_co, q0)
+        ik1 = cache.nearest(T_g2 @ self.model.T_g_co, q0)
         if not ik1.ok or ik1.q is None:
             return math.inf
         R5 = next(placement_rotations(R_taught_g, root_in_gripper(T_g2[:3, :3], n_base), (0.0,)))[1]
         T_co5 = connector_pose(p_g_star, R5, self.model.T_co_g)
-        ik5 = ik_nearest(self.model, T_co5, ik1.q)
+        ik5 = cache.nearest(T_co5, ik1.q)
         if not ik5.ok or ik5.q is None:
             return math.inf
         travel = np.abs(ik1.q - q0) + np.abs(ik5.q - ik1.q)
@@ -322,6 +347,7 @@ class Planner:
         p_g_star: NDArray[np.float64],
         R_taught_g: NDArray[np.float64],
         rejections: list[Rejection],
+        cache: _IkCache,
     ) -> Iterator[tuple[GraspCandidate, GraspCheck]]:
         """The candidates that pass the grasp checks, in the order they are tried.
 
@@ -346,7 +372,9 @@ class Planner:
                 else:
                     rejections.append(Rejection(c.label, "grasp", str(check.reason), check.detail))
             if len(passing) > 1:
-                passing.sort(key=lambda cc: self._quick_cost(cc[0], q0, p_g_star, R_taught_g, target.n_base))
+                passing.sort(
+                    key=lambda cc: self._quick_cost(cc[0], q0, p_g_star, R_taught_g, target.n_base, cache)
+                )
             yield from passing
 
     # -- planning ----------------------------------------------------------------------------
@@ -390,8 +418,9 @@ class Planner:
         T_t = target_frame(target.c_base, target.n_base, profile.root_offset_m)
 
         rejections: list[Rejection] = []
+        cache = _IkCache(self.model)
         for candidate, check in self._checked_in_order(
-            target, body, profile, q0, p_g_star, R_taught_g, rejections
+            target, body, profile, q0, p_g_star, R_taught_g, rejections, cache
         ):
             try:
                 plan = self._plan_candidate(
@@ -406,6 +435,7 @@ class Planner:
                     R_taught_g,
                     wp0,
                     q0,
+                    cache,
                 )
             except _Reject as rej:
                 rejections.append(Rejection(candidate.label, rej.stage, rej.reason, rej.detail))
@@ -439,14 +469,15 @@ class Planner:
         R_taught_g: NDArray[np.float64],
         wp0: Waypoint,
         q_start: NDArray[np.float64],
+        cache: _IkCache,
     ) -> Plan:
         planning = self.planning
         T_g2 = candidate.T_base_g
         z_g = T_g2[:3, 2]
         n_g = root_in_gripper(T_g2[:3, :3], target.n_base)
 
-        wp1 = self._ik("wp1", _shifted(T_g2, -planning.approach_distance_m * z_g), q_start)
-        wp2 = self._ik("wp2", T_g2, wp1.q)
+        wp1 = self._ik("wp1", _shifted(T_g2, -planning.approach_distance_m * z_g), q_start, cache)
+        wp2 = self._ik("wp2", T_g2, wp1.q, cache)
 
         # Every free yaw about vertical keeps the root down. Rank the yaws whose wp4 is reachable
         # by the reorientation time (the slowest joint's travel wp1 → wp4 over its speed limit; a
@@ -462,7 +493,7 @@ class Planner:
             T_g5[:3, 3] = p_g_star
             T_g4 = _shifted(T_g5, [0.0, 0.0, planning.place_approach_height_m])
             try:
-                wp4 = self._ik("wp4", T_g4, wp1.q)
+                wp4 = self._ik("wp4", T_g4, wp1.q, cache)
             except _Reject as rej:
                 last_reject = rej
                 continue
@@ -477,9 +508,9 @@ class Planner:
             T_g3 = T_g5.copy()
             T_g3[:3, 3] = [mid[0], mid[1], planning.table.height_m + planning.transfer_height_m]
             try:
-                wp3 = self._ik("wp3", T_g3, wp1.q)
-                wp4 = self._ik("wp4", wp4_guess.T_base_g, wp3.q)
-                wp5 = Waypoint("wp5", T_g5, T_co5, self._ik("wp5", T_g5, wp4.q).q)
+                wp3 = self._ik("wp3", T_g3, wp1.q, cache)
+                wp4 = self._ik("wp4", wp4_guess.T_base_g, wp3.q, cache)
+                wp5 = Waypoint("wp5", T_g5, T_co5, self._ik("wp5", T_g5, wp4.q, cache).q)
             except _Reject as rej:
                 last_reject = rej
                 continue

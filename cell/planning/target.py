@@ -12,6 +12,7 @@ The paper's target frame (§III-B): ``p_t = c + δ·n`` with its z-axis along ``
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,18 +46,28 @@ def frame_from_z(z: ArrayLike, x_hint: ArrayLike) -> NDArray[np.float64]:
     """A rotation whose z-axis is ``z`` and whose x-axis is ``x_hint`` made orthogonal to it.
 
     Raises:
-        PlanningError: ``x_hint`` is (nearly) parallel to ``z``.
+        PlanningError: ``z`` is zero (or not finite), or ``x_hint`` is (nearly) parallel to it.
     """
-    zz = np.asarray(z, dtype=np.float64)
-    zz = zz / np.linalg.norm(zz)
-    x = np.asarray(x_hint, dtype=np.float64)
-    x = x - (x @ zz) * zz
-    norm = np.linalg.norm(x)
+    z0, z1, z2 = np.asarray(z, dtype=np.float64).reshape(3).tolist()
+    x0, x1, x2 = np.asarray(x_hint, dtype=np.float64).reshape(3).tolist()
+    # Scalar arithmetic: this runs for every grasp candidate.
+    nz = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
+    if not 0.0 < nz < math.inf:
+        raise PlanningError("z must be a finite, non-zero vector")
+    z0, z1, z2 = z0 / nz, z1 / nz, z2 / nz
+    d = x0 * z0 + x1 * z1 + x2 * z2
+    x0, x1, x2 = x0 - d * z0, x1 - d * z1, x2 - d * z2
+    norm = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     if norm < 1e-9:
         raise PlanningError("x_hint is parallel to z")
-    x = x / norm
-    y = np.cross(zz, x)
-    return np.column_stack([x, y, zz])
+    x0, x1, x2 = x0 / norm, x1 / norm, x2 / norm
+    return np.array(
+        [
+            [x0, z1 * x2 - z2 * x1, z0],
+            [x1, z2 * x0 - z0 * x2, z1],
+            [x2, z0 * x1 - z1 * x0, z2],
+        ]
+    )
 
 
 def target_frame(c_base: ArrayLike, n_base: ArrayLike, delta_m: float) -> NDArray[np.float64]:
