@@ -425,6 +425,10 @@ class PlanningConfig(_Strict):
     horizontal direction."""
     side_rolls_deg: tuple[Finite, ...] = (0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0, 90.0, -90.0)
     """Side approaches perpendicular to n: rotations about n away from the steepest one."""
+    side_raise_fractions: tuple[Annotated[float, Field(gt=0.0, le=1.0)], ...] = (0.5, 0.9)
+    """After the centred side candidates, the same ones with the TCP raised within the pads: each
+    entry moves it up by this fraction of the pad's half extents along y_g and z_g (the body
+    centre stays between the pads). Helps where touching neighbours block the centred fingers."""
     place_yaws_deg: tuple[Finite, ...] = (0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 180.0)
     """Free rotations about vertical tried at the holder, from the taught orientation."""
     max_place_elevation_deg: Annotated[float, Field(ge=-90.0, le=90.0)] = 0.0

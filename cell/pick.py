@@ -42,8 +42,9 @@ _MOTION_TIMEOUT_MARGIN_S = 5.0
 _OBSTACLE_MIN_HEIGHT_M = 0.006
 _OBSTACLE_STRIDE = 3
 _MAX_BODY_POINTS = 600
-_MAX_PRODUCE_PER_CAPTURE = 4
-"""How many produce of one capture are tried before the pick reports a planning failure."""
+_MAX_PRODUCE_PER_CAPTURE = 8
+"""How many produce of one capture are tried (as many as a cluttered scene holds) before the pick
+reports why none could be picked."""
 _OBSTACLE_WINDOW_M = 0.06
 """Neighbour points are gathered this far (at the body's depth) around the chosen body."""
 
@@ -262,9 +263,14 @@ class PickRunner:
         cached = _CachedSegmenter(inner)  # the frame is segmented once, whatever is retried
         skipped: list[dict[str, Any]] = []
         plan: Plan | PlanFailure | None = None
+        # A produce whose root this frame does not measure well enough (too few points) is skipped
+        # for the next one in the same frame only: another capture may see it better.
+        unmeasured: list[NDArray[np.float64]] = []
+        unmeasured_reasons: list[str] = []
+        first_unmeasured: tuple[PerceptionResult, dict[str, Any], dict[str, Any]] | None = None
         for _ in range(_MAX_PRODUCE_PER_CAPTURE):
             # A produce that cannot be grasped is skipped for the next one in the same frame.
-            segmenter = _ExcludingSegmenter(cached, ctx.excluded_px)
+            segmenter = _ExcludingSegmenter(cached, [*ctx.excluded_px, *unmeasured])
             with ctx.compute():
                 result = perceive(
                     frame, segmenter, produce=produce, T_base_ca=T_base_ca, cfg=ctx.config.perception
@@ -276,7 +282,14 @@ class PickRunner:
             if ctx.truth_hook is not None:
                 record.truth = ctx.truth_hook(frame, result)
             if result.status != "ok":
-                break
+                # no_produce / no_root_visible: no other body of this frame has a root either.
+                if result.status != "too_few_points" or result.body_mask is None:
+                    break
+                if first_unmeasured is None:
+                    first_unmeasured = (result, record.perception, record.truth)
+                unmeasured.append(_mask_centre(result.body_mask))
+                unmeasured_reasons.append(result.reason)
+                continue
             record.produce = result.produce
             t_plan = time.perf_counter()
             with ctx.compute():
@@ -293,8 +306,7 @@ class PickRunner:
                 }
             )
             if result.body_mask is not None:
-                vs, us = np.nonzero(result.body_mask)
-                ctx.excluded_px.append(np.array([us.mean(), vs.mean()]))
+                ctx.excluded_px.append(_mask_centre(result.body_mask))
 
         if not isinstance(plan, Plan):
             self._end(record)
@@ -304,12 +316,19 @@ class PickRunner:
                 record.outcome = PickOutcome.PLAN_FAILED
                 record.reason = f"{last['reason']}: {last['detail']} ({len(skipped)} produce tried)"
                 record.plan = {"rejections": last["rejections"], "skipped": skipped}
+            elif first_unmeasured is not None:  # no produce whose root could be measured
+                first, record.perception, record.truth = first_unmeasured
+                self.perception = first
+                record.outcome = PickOutcome(first.status)
+                record.reason = first.reason
             else:
                 record.outcome = PickOutcome(result.status)
                 record.reason = result.reason
             return record
         if skipped:
             record.perception["skipped_produce"] = skipped
+        if unmeasured_reasons:
+            record.perception["unmeasured_produce"] = unmeasured_reasons
         self.plan = plan
         record.plan = plan.summary()
         profile = plan.profile
@@ -363,6 +382,15 @@ class PickRunner:
             record.outcome = PickOutcome.SUCCESS if ok else PickOutcome.MISPLACED
             record.reason = "placed root-down" if ok else str(score.get("reason"))
         return record
+
+
+def _mask_centre(mask: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """The mask pixel (u, v) nearest the mask's mean, px (inside the mask even when it is not
+    convex, e.g. a body partly hidden by a neighbour)."""
+    vs, us = np.nonzero(mask)
+    u0, v0 = us.mean(), vs.mean()
+    k = int(np.argmin((us - u0) ** 2 + (vs - v0) ** 2))
+    return np.array([float(us[k]), float(vs[k])])
 
 
 def _dilate(mask: NDArray[np.bool_], px: int) -> NDArray[np.bool_]:

@@ -6,15 +6,20 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from rog_cell.assembly import SceneSpec, SimCell, build_sim_cell, make_scene
+from rog_cell.cell import pick as pick_module
 from rog_cell.cell.config import load_config
 from rog_cell.cell.jobs import JobSpec, JobStatus
 from rog_cell.cell.packml import Command, CommandRefused, State
+from rog_cell.cell.perception.segmentation import Instance
+from rog_cell.cell.perception.truth_segmenter import TruthSegmenter
 from rog_cell.cell.records import PickOutcome, PickPhase
+from rog_cell.cell.rgbd import RgbdFrame
 
 ENV = {"ROG_CELL_ROBOT__TIME_SCALE": "10", "ROG_CELL_PERCEPTION__SEGMENTER__BACKEND": "truth"}
 
@@ -185,5 +190,68 @@ def test_unknown_holder_is_refused_at_submit() -> None:
 
         with pytest.raises(UnknownHolder):
             await cell.controller.submit(JobSpec(produce="tomato", holder="nope", count=1))
+
+    asyncio.run(scenario())
+
+
+class _FewRootPixels:
+    """Ground-truth masks, except that produce 1 (scored highest, so chosen first) keeps only a
+    few root pixels: too few for a plane fit."""
+
+    @classmethod
+    def for_frame(cls, frame: RgbdFrame) -> _FewRootPixels:
+        return cls(frame)
+
+    def __init__(self, frame: RgbdFrame) -> None:
+        assert frame.truth is not None
+        self._truth = frame.truth
+        self._inner = TruthSegmenter(frame.truth)
+
+    def segment(self, rgb: np.ndarray, depth_m: np.ndarray) -> list[Instance]:
+        out = []
+        first_root = self._truth.root_mask == 1
+        first_body = (self._truth.instance_mask == 1) | first_root
+        for inst in self._inner.segment(rgb, depth_m):
+            if inst.cls == "root" and np.array_equal(inst.mask, first_root):
+                vs, us = np.nonzero(inst.mask)
+                few = np.zeros_like(inst.mask)
+                few[vs[:10], us[:10]] = True
+                inst = replace(inst, mask=few)
+            elif inst.cls == "body":
+                inst = replace(inst, score=1.0 if np.array_equal(inst.mask, first_body) else 0.9)
+            out.append(inst)
+        return out
+
+
+@pytest.mark.parametrize("count", [1, 2])
+def test_a_produce_whose_root_cannot_be_measured_is_skipped_for_the_next(
+    monkeypatch: pytest.MonkeyPatch, count: int
+) -> None:
+    """The first choice's root has too few points: the next produce of the same capture is picked;
+    with nothing else on the table the pick still says why (``too_few_points``)."""
+    monkeypatch.setattr(pick_module, "TruthSegmenter", _FewRootPixels)
+
+    async def scenario() -> None:
+        cfg = load_config(None, env=ENV)
+        first = make_scene(cfg, SceneSpec(kind="tomato"), 3)
+        second = make_scene(cfg, SceneSpec(kind="tomato"), 4).produce[0]
+        T = second.T_base_obj.copy()
+        T[1, 3] -= 0.09  # well apart: neither is in the other's way
+        scene = replace(first, produce=(first.produce[0], second.with_pose(T))[:count])
+        cell = build_sim_cell(cfg, scene=scene, seed=3, complete_when_idle=True)
+        ctl = cell.controller
+        await ready(cell)
+        await ctl.submit(JobSpec(produce="tomato", holder="h1", count=1))
+        await ctl.command(Command.START)
+        await wait_for(lambda: bool(ctl.records))
+        await cell.close()
+        record = ctl.records[0]
+        if count == 2:
+            assert record.outcome is PickOutcome.SUCCESS, record.reason
+            assert record.truth["instance_id"] == 2  # the second produce, from the first capture
+            assert record.perception["status"] == "ok"
+        else:
+            assert record.outcome is PickOutcome.TOO_FEW_POINTS
+            assert "root points" in str(record.reason) and record.perception["status"] == "too_few_points"
 
     asyncio.run(scenario())

@@ -4,12 +4,15 @@ root directions, grasp rejections, and whole plans on the FR5."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from rog_cell.cell.config import CellConfig, HolderConfig, PoseConfig
+from rog_cell.cell.devices import GripperState
 from rog_cell.cell.kinematics import fk_flange, load_fr5_model
+from rog_cell.cell.perception.body_prior import fit_body as fit_sphere
 from rog_cell.cell.planning import (
     PickTarget,
     Plan,
@@ -26,7 +29,10 @@ from rog_cell.cell.planning import (
     root_in_gripper,
     target_frame,
 )
+from rog_cell.cell.planning.target import frame_from_z
 from rog_cell.cell.pose import angle_between, make_transform, rot_x, rot_z, rotation_angle
+from rog_cell.cell.sim.scene import Produce, generate_scene, make_tomato, produce_overlap, rest_on_table
+from rog_cell.cell.sim.world import HolderSite, SimWorld
 
 CFG = CellConfig()
 DOWN = np.array([0.0, 0.0, -1.0])
@@ -125,6 +131,33 @@ def test_body_fit_recovers_a_sphere_from_its_cap() -> None:
     body = fit_body(t.body_points_base)
     assert np.allclose(body.center_base, [0.4, 0.0, 0.02], atol=1e-9)
     assert body.radius_m == pytest.approx(0.022, abs=1e-9)
+
+
+def test_body_fit_is_not_pulled_down_by_flying_pixels_behind_the_silhouette() -> None:
+    """Edge pixels with depths between the body and the table lie outside the sphere: the
+    planning fit leaves them out, where a plain least-squares fit sinks by millimetres."""
+    rng = np.random.default_rng(0)
+    centre, radius = np.array([0.42, 0.0, 0.02]), 0.02
+    camera = np.array([0.42, 0.0, 0.27])
+    d = rng.normal(size=(3000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    surface = centre + radius * d
+    view = camera - surface
+    cos_view = np.einsum("ij,ij->i", d, view / np.linalg.norm(view, axis=1, keepdims=True))
+    seen = surface[cos_view > 0] + rng.normal(scale=0.0004, size=(int(np.sum(cos_view > 0)), 3))
+    edge = surface[(cos_view > 0) & (cos_view < 0.25)]
+    ray = (edge - camera) / np.linalg.norm(edge - camera, axis=1, keepdims=True)
+    flying = edge + ray * rng.uniform(0.003, 0.03, size=(edge.shape[0], 1))
+    points = np.concatenate([seen, flying])
+
+    plain = fit_sphere(points)
+    assert np.linalg.norm(plain.center_base - centre) > 0.003  # the bias the refit removes
+    body = fit_body(points)
+    assert np.linalg.norm(body.center_base - centre) < 0.0005
+    assert body.radius_m == pytest.approx(radius, abs=0.0005)
+    # Clean points are fitted as before.
+    clean = fit_body(seen)
+    assert np.linalg.norm(clean.center_base - fit_sphere(seen).center_base) < 2e-4
 
 
 # --------------------------------------------------------------------------- grasp checks
@@ -245,3 +278,116 @@ def test_placement_elevation_depends_only_on_the_grasp(tilt_deg: float) -> None:
     expected = math.asin(-float(R_grasp[:, 2] @ n))
     for _, R in placement_rotations(rot_x(math.pi), n_g, (0.0, 45.0, 170.0)):
         assert place_elevation(R) == pytest.approx(expected, abs=1e-9)
+
+
+# --------------------------------------------------------------------------- touching neighbours
+
+
+def _resting_tomato(xy: tuple[float, float], tilt_deg: float, azimuth_deg: float, seed: int) -> Produce:
+    """A 40 mm simulated tomato resting on the table with its root ``tilt_deg`` from vertical."""
+    t, a = math.radians(tilt_deg), math.radians(azimuth_deg)
+    axis = np.array([math.sin(t) * math.cos(a), math.sin(t) * math.sin(a), math.cos(t)])
+    p = make_tomato(np.random.default_rng(seed), diameter_m=0.04)
+    return rest_on_table(p, frame_from_z(axis, [0.0, 1.0, 0.0]), xy, CFG.planning.table.height_m)
+
+
+def _cluster(neighbour_azimuths_deg: tuple[float, ...]) -> list[Produce]:
+    """A tomato at the table centre (root 50° from vertical, toward +x) and neighbours that touch it
+    (pulled in by bisection until just before contact), in the given horizontal directions."""
+    centre = CFG.planning.table.center_m
+    first = _resting_tomato(centre, 50.0, 0.0, seed=0)
+    out = [first]
+    for k, az in enumerate(neighbour_azimuths_deg):
+        d = np.array([math.cos(math.radians(az)), math.sin(math.radians(az))])
+        lo, hi = 0.0, 0.1
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            if produce_overlap(first, _resting_tomato(tuple(centre + mid * d), 40.0, az, seed=k + 1)):
+                lo = mid
+            else:
+                hi = mid
+        out.append(_resting_tomato(tuple(centre + hi * d), 40.0, az, seed=k + 1))
+    return out
+
+
+def _true_target(prods: list[Produce], camera_base: np.ndarray) -> PickTarget:
+    """The first produce as a perfect camera would give it: its surface facing the camera, the
+    root's true centroid and normal, and every neighbour's true surface above the table."""
+    p = prods[0]
+    pts = p.surface_points_obj(1500) @ p.T_base_obj[:3, :3].T + p.T_base_obj[:3, 3]
+    outward = pts - p.center_base
+    view = camera_base - pts
+    facing = np.einsum("ij,ij->i", outward, view) > 0.1 * np.linalg.norm(outward, axis=1) * np.linalg.norm(
+        view, axis=1
+    )
+    others = np.concatenate(
+        [q.surface_points_obj(1500) @ q.T_base_obj[:3, :3].T + q.T_base_obj[:3, 3] for q in prods[1:]]
+    )
+    others = others[others[:, 2] > CFG.planning.table.height_m + 0.006]
+    return PickTarget("tomato", p.root_centroid_base, p.root_normal_base, pts[facing], others)
+
+
+@pytest.fixture(scope="module")
+def centred_only_planner() -> Planner:
+    """The planner without the raised side candidates (the strategy before them)."""
+    cfg = CFG.model_copy(update={"planning": CFG.planning.model_copy(update={"side_raise_fractions": ()})})
+    return Planner(load_fr5_model(cfg), cfg, stroke_m=0.05)
+
+
+@pytest.mark.parametrize("neighbour_azimuth_deg", [30.0, 60.0])
+def test_a_raised_side_grasp_reaches_past_a_touching_neighbour(
+    planner: Planner, centred_only_planner: Planner, neighbour_azimuth_deg: float
+) -> None:
+    prods = _cluster((neighbour_azimuth_deg,))
+    camera = (planner.T_base_co_observe @ planner.model.T_co_ca)[:3, 3]
+    target = _true_target(prods, camera)
+    holder = CFG.planning.holders["h1"]
+
+    refused = centred_only_planner.plan_pick(target, "h1", holder)
+    assert isinstance(refused, PlanFailure)
+    assert "neighbour_in_fingers" in {r.reason for r in refused.rejections}
+
+    plan = planner.plan_pick(target, "h1", holder)
+    assert isinstance(plan, Plan), getattr(plan, "detail", "")
+    assert plan.grasp.mode == "side" and "raised" in plan.grasp.label
+    # Physically a grasp: the true body centre lies on the pads (within their half extents) ...
+    T = plan.grasp.T_base_g
+    fingers = CFG.planning.fingers
+    c_g = T[:3, :3].T @ (prods[0].center_base - T[:3, 3])
+    assert abs(c_g[1]) <= fingers.width_m / 2.0 and abs(c_g[2]) <= fingers.pad_height_m / 2.0
+    assert T[2, 3] > prods[0].center_base[2]  # pinched above the equator
+    # ... and the simulated world, with its own attach rule, closes the fingers on that produce.
+    scene = replace(generate_scene(0, count=1), produce=tuple(prods))
+    holders = {"h1": HolderSite(plan.p_g_star, holder.radius_m)}
+    world = SimWorld(
+        scene, holders, lambda: T, finger_width_m=fingers.width_m, pad_height_m=fingers.pad_height_m
+    )
+    width = world.contact_width()
+    assert width is not None and width <= plan.grasp_width_m + fingers.preshape_margin_m
+    world.on_gripper(GripperState(width_m=width, holding=True, moving=False))
+    assert world.carried_index == 0
+
+
+def test_neighbours_on_both_sides_of_the_closing_axis_still_refuse(planner: Planner) -> None:
+    """No gap for a finger: touching neighbours where both fingers would come in, at any height."""
+    prods = _cluster((90.0, 270.0))
+    camera = (planner.T_base_co_observe @ planner.model.T_co_ca)[:3, 3]
+    result = planner.plan_pick(_true_target(prods, camera), "h1", CFG.planning.holders["h1"])
+    assert isinstance(result, PlanFailure)
+    raised = [r for r in result.rejections if "raised" in r.candidate]
+    assert raised and "neighbour_in_fingers" in {r.reason for r in raised}
+
+
+def test_raised_side_candidates_keep_the_body_centre_on_the_pads() -> None:
+    target = sphere_target((0.42, 0.0, 0.022), 0.022, 50.0)
+    body = fit_body(target.body_points_base)
+    profile = CFG.planning.profiles["tomato"]
+    fingers = CFG.planning.fingers
+    raised = [c for c in grasp_candidates(target, body, profile, CFG.planning, 0.05) if "raised" in c.label]
+    assert len(raised) >= len(CFG.planning.side_rolls_deg)
+    for c in raised:
+        c_g = c.T_base_g[:3, :3].T @ (body.center_base - c.T_base_g[:3, 3])
+        assert abs(c_g[1]) <= fingers.width_m / 2.0 + 1e-12
+        assert abs(c_g[2]) <= fingers.pad_height_m / 2.0 + 1e-12
+        assert c.T_base_g[2, 3] > body.center_base[2] + 1e-3  # each one is higher
+        assert abs(c.T_base_g[:3, 2] @ target.n_base) < 1e-9  # still a side grasp: approach ⟂ n

@@ -10,10 +10,15 @@ fingertips. Candidates, in the order they are tried:
   on the gripper's y-axis and the produce can be turned root-down at the holder with the gripper
   horizontal. This is what a root facing up needs: a top-down grasp would have to place from
   below the holder;
+* ``side ... raised``: the same side approaches again with the TCP raised within the pads
+  (``planning.side_raise_fractions`` of their half extents along y_g and z_g, so the body centre
+  stays between them): touching neighbours meet a round body near its equator, where the centred
+  fingers come in, and curve away above it;
 * ``along_normal``: the paper's literal ``F_g = F_t`` (z_g along ``n`` at ``p_t``).
 
 The TCP goes to the estimated body centre (plus the profile's ``grasp_depth_m`` along z_g),
-except for ``along_normal``, which uses ``p_t`` as the paper does.
+except for the raised side candidates (above it) and ``along_normal``, which uses ``p_t`` as the
+paper does.
 
 A candidate is rejected, with the reason, when the produce is wider along the closing axis than
 the stroke, when the body is not between the finger pads, when a finger or the gripper body
@@ -143,15 +148,57 @@ def grasp_candidates(
         radial = np.array([body.center_base[0], body.center_base[1], 0.0])
         d0 = radial / np.linalg.norm(radial) if np.linalg.norm(radial) > 1e-6 else np.array([1.0, 0.0, 0.0])
     d0 = d0 / np.linalg.norm(d0)
-    for i, roll_deg in enumerate(planning.side_rolls_deg):
-        z = _rotation_about(n, math.radians(roll_deg)) @ d0
-        x = np.cross(z, n)
+    rolls = planning.side_rolls_deg
+    for i, roll_deg in enumerate(rolls):
         for flip in (1.0, -1.0):
-            R = frame_from_z(z, flip * x)
+            R = _side_rotation(n, d0, roll_deg, flip)
             p = body.center_base + profile.grasp_depth_m * R[:, 2]
             label = f"side roll {roll_deg:+.0f}°{' flipped' if flip < 0 else ''}"
             T = _clear_of_table(_pose(R, p), body, planning, stroke_m)
             yield GraspCandidate("side", label, T, group=1000 + i)
+
+    # Side, pinched higher: in clutter, touching neighbours meet the body near its equator, where
+    # the centred fingers come in; above it they curve away. The TCP rises within the pads, so
+    # the body centre (and the line the pads close along) stays between them.
+    for k, fraction in enumerate(planning.side_raise_fractions):
+        for i, roll_deg in enumerate(rolls):
+            for flip in (1.0, -1.0):
+                R = _side_rotation(n, d0, roll_deg, flip)
+                raise_g = _raise_in_pads(R, planning.fingers, fraction)
+                if raise_g is None:
+                    continue
+                p = body.center_base + profile.grasp_depth_m * R[:, 2] + R @ raise_g
+                rise_mm = 1000.0 * float((R @ raise_g)[2])
+                label = f"side roll {roll_deg:+.0f}°{' flipped' if flip < 0 else ''} raised {rise_mm:.0f} mm"
+                group = 1000 * (k + 2) + i
+                yield GraspCandidate("side", label, _pose(R, p), group=group)
+
+
+def _side_rotation(
+    n: NDArray[np.float64], d0: NDArray[np.float64], roll_deg: float, flip: float
+) -> NDArray[np.float64]:
+    """Side grasp orientation in ``base``: approach ``d0`` (⟂ ``n``) rolled about ``n``, closing
+    axis ⟂ both (``flip`` = −1 swaps the fingers)."""
+    z = _rotation_about(n, math.radians(roll_deg)) @ d0
+    return frame_from_z(z, flip * np.cross(z, n))
+
+
+def _raise_in_pads(
+    R: NDArray[np.float64], fingers: FingerGeometryConfig, fraction: float
+) -> NDArray[np.float64] | None:
+    """TCP offset in ``g`` (m, in the y_g–z_g plane) that raises the pads in base z, or ``None``.
+
+    Each component is ``fraction`` of the pad's half extent (``width_m / 2`` along y_g,
+    ``pad_height_m / 2`` along z_g), signed to go up, so the body centre, offset by the opposite
+    amount in ``g``, stays on the pads. ``None`` when neither axis has a vertical component worth
+    using (the offset would not raise the grasp).
+    """
+    up_y, up_z = float(R[2, 1]), float(R[2, 2])  # base z of y_g and z_g
+    dy = math.copysign(fraction * fingers.width_m / 2.0, up_y) if abs(up_y) > 0.1 else 0.0
+    dz = math.copysign(fraction * fingers.pad_height_m / 2.0, up_z) if abs(up_z) > 0.1 else 0.0
+    if dy * up_y + dz * up_z < 1e-3:
+        return None
+    return np.array([0.0, dy, dz])
 
 
 def _finger_boxes(

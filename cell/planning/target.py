@@ -4,7 +4,8 @@ A :class:`PickTarget` is built from a perception result: the root centroid ``c``
 normal ``n`` in ``base``, the body's 3-D points, and the points of everything else above the
 table (neighbours the fingers must not hit). The body centre and radius come from a linear
 least-squares sphere fit to the body points (produce are close to spheres; the visible cap
-constrains the centre well).
+constrains the centre well), refitted without the points far off the sphere (flying pixels on
+the silhouette).
 
 The paper's target frame (§III-B): ``p_t = c + δ·n`` with its z-axis along ``n``
 (:func:`target_frame`); it is kept in every plan and drawn in the 3-D view.
@@ -29,14 +30,40 @@ class PlanningError(CellError, ValueError):
     """Malformed planning input (non-finite vectors, too few body points)."""
 
 
+_TRIM_SIGMAS = 2.5
+"""Body points farther than this many robust standard deviations from the first sphere are left
+out of the refit."""
+_TRIM_ROUNDS = 8
+
+
 def fit_body(points_base: ArrayLike) -> BodyEstimate:
-    """Sphere fit to the body points in ``base`` (see :func:`rog_cell.cell.perception.body_prior.fit_body`).
+    """Sphere fit to the body points in ``base`` (see :func:`rog_cell.cell.perception.body_prior.fit_body`),
+    refitted without the points that lie far off the sphere.
+
+    A depth camera smears the silhouette: pixels on the mask edge get depths between the body and
+    the table behind it (flying pixels), well outside the body's surface. Left in, they pull the
+    centre down and away from the camera by millimetres, and the grasp with it. Points whose
+    distance from the fitted sphere's surface exceeds ``_TRIM_SIGMAS`` robust (MAD) standard
+    deviations are dropped and the sphere refitted, until no point is dropped (``_TRIM_ROUNDS``
+    rounds at most, keeping at least half of the points).
 
     Raises:
         PlanningError: too few or degenerate points.
     """
+    P = np.asarray(points_base, dtype=np.float64).reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    least = max(10, P.shape[0] // 2)
     try:
-        return _fit_sphere(points_base)
+        body = _fit_sphere(P)
+        for _ in range(_TRIM_ROUNDS):
+            resid = np.linalg.norm(P - body.center_base, axis=1) - body.radius_m
+            mad = float(np.median(np.abs(resid - np.median(resid))))
+            keep = np.abs(resid) <= _TRIM_SIGMAS * 1.4826 * mad + 1e-6
+            if np.all(keep) or np.count_nonzero(keep) < least:
+                break
+            P = P[keep]
+            body = _fit_sphere(P)
+        return body
     except BodyFitError as exc:
         raise PlanningError(str(exc)) from None
 
