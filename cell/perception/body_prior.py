@@ -65,9 +65,16 @@ def fit_body(points: ArrayLike) -> BodyEstimate:
         raise BodyFitError(f"body fit needs at least 10 points, got {P.shape[0]}")
     mean = P.mean(axis=0)
     Q = P - mean
-    A = np.hstack([2.0 * Q, np.ones((Q.shape[0], 1))])
+    A = np.empty((Q.shape[0], 4))
+    A[:, :3] = 2.0 * Q
+    A[:, 3] = 1.0
     b = np.einsum("ij,ij->i", Q, Q)
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    # Normal equations (4×4) of the centred points; (nearly) coplanar points make them singular
+    # or give an absurd radius, both refused below.
+    try:
+        sol = np.linalg.solve(A.T @ A, A.T @ b)
+    except np.linalg.LinAlgError:
+        raise BodyFitError("body points are degenerate (no sphere fits them)") from None
     center = mean + sol[:3]
     dist = np.linalg.norm(P - center, axis=1)
     radius = float(dist.mean())

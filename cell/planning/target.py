@@ -35,6 +35,8 @@ _TRIM_SIGMAS = 2.5
 """Body points farther than this many robust standard deviations from the first sphere are left
 out of the refit."""
 _TRIM_ROUNDS = 8
+_TRIM_SETTLED_M = 5e-5
+"""The refit stops once the centre moves less than this (m) in a round."""
 
 
 def fit_body(points_base: ArrayLike) -> BodyEstimate:
@@ -45,8 +47,9 @@ def fit_body(points_base: ArrayLike) -> BodyEstimate:
     the table behind it (flying pixels), well outside the body's surface. Left in, they pull the
     centre down and away from the camera by millimetres, and the grasp with it. Points whose
     distance from the fitted sphere's surface exceeds ``_TRIM_SIGMAS`` robust (MAD) standard
-    deviations are dropped and the sphere refitted, until no point is dropped (``_TRIM_ROUNDS``
-    rounds at most, keeping at least half of the points).
+    deviations are dropped and the sphere refitted, until no point is dropped or the centre
+    moves less than 0.05 mm (``_TRIM_ROUNDS`` rounds at most, keeping at least half of the
+    points).
 
     Raises:
         PlanningError: too few or degenerate points.
@@ -57,13 +60,16 @@ def fit_body(points_base: ArrayLike) -> BodyEstimate:
     try:
         body = _fit_sphere(P)
         for _ in range(_TRIM_ROUNDS):
-            resid = np.linalg.norm(P - body.center_base, axis=1) - body.radius_m
+            d = P - body.center_base
+            resid = np.sqrt(np.einsum("ij,ij->i", d, d)) - body.radius_m
             mad = float(np.median(np.abs(resid - np.median(resid))))
             keep = np.abs(resid) <= _TRIM_SIGMAS * 1.4826 * mad + 1e-6
             if np.all(keep) or np.count_nonzero(keep) < least:
                 break
             P = P[keep]
-            body = _fit_sphere(P)
+            previous, body = body, _fit_sphere(P)
+            if float(np.linalg.norm(body.center_base - previous.center_base)) < _TRIM_SETTLED_M:
+                break
         return body
     except BodyFitError as exc:
         raise PlanningError(str(exc)) from None
