@@ -10,6 +10,7 @@ import pytest
 from rog_cell.cell.perception.body_prior import (
     BodyFitError,
     fit_body,
+    fit_body_trimmed,
     fuse_root_normal,
     plane_normal_variance,
     surface_area_weights,
@@ -72,3 +73,33 @@ def test_surface_area_weights_follow_range_and_incidence() -> None:
     np.testing.assert_allclose(w, expected / expected.mean(), rtol=1e-9)
     assert w[2] > w[1] > w[0]
     assert surface_area_weights(np.zeros((0, 3)), centre).shape == (0,)
+
+
+def test_sphere_fit_matches_the_full_least_squares_solution() -> None:
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(300, 3)) * [0.02, 0.03, 0.01] + [0.1, -0.2, 0.5]
+    body = fit_body(pts)
+    A = np.hstack([2.0 * pts, np.ones((len(pts), 1))])
+    sol, *_ = np.linalg.lstsq(A, (pts**2).sum(axis=1), rcond=None)
+    np.testing.assert_allclose(body.center_base, sol[:3], atol=1e-9)
+    with pytest.raises(BodyFitError):
+        fit_body(np.column_stack([rng.uniform(size=(50, 2)), np.zeros(50)]))  # coplanar
+
+
+def test_trimmed_sphere_fit_ignores_points_behind_the_silhouette() -> None:
+    rng = np.random.default_rng(4)
+    d = rng.normal(size=(1500, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[d[:, 2] < -0.2]
+    centre = np.array([0.0, 0.01, 0.3])
+    pts = centre + 0.02 * d + rng.normal(scale=0.0002, size=d.shape)
+    rim = pts[np.abs(d[:, 2]) < 0.35][:80]
+    flying = rim + np.array([0.0, 0.0, 1.0]) * rng.uniform(0.005, 0.03, size=(len(rim), 1))
+    noisy = np.vstack([pts, flying])
+    plain, trimmed = fit_body(noisy), fit_body_trimmed(noisy)
+    assert np.linalg.norm(plain.center_base - centre) > 0.001
+    assert np.linalg.norm(trimmed.center_base - centre) < 0.0003
+    clean = fit_body_trimmed(pts)
+    assert np.linalg.norm(clean.center_base - centre) < 0.0003
+    with pytest.raises(BodyFitError):
+        fit_body_trimmed(pts[:5])

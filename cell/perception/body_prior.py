@@ -30,6 +30,7 @@ __all__ = [
     "BodyEstimate",
     "BodyFitError",
     "fit_body",
+    "fit_body_trimmed",
     "surface_area_weights",
     "plane_normal_variance",
     "fuse_root_normal",
@@ -63,25 +64,69 @@ def fit_body(points: ArrayLike) -> BodyEstimate:
     P = P[np.all(np.isfinite(P), axis=1)]
     if P.shape[0] < 10:
         raise BodyFitError(f"body fit needs at least 10 points, got {P.shape[0]}")
+    return _sphere(P)[0]
+
+
+def fit_body_trimmed(
+    points: ArrayLike, *, sigmas: float = 2.5, rounds: int = 8, settled_m: float = 5e-5
+) -> BodyEstimate:
+    """:func:`fit_body`, refitted without the points far off the sphere.
+
+    A depth camera smears the silhouette: pixels on the mask edge get depths between the body and
+    what is behind it (flying pixels), well outside the body's surface; left in, they pull the
+    centre away from the camera by millimetres. Points whose distance from the fitted sphere's
+    surface exceeds ``sigmas`` robust (MAD) standard deviations are dropped and the sphere
+    refitted, until no point is dropped, the centre moves less than ``settled_m`` (m) in a round,
+    ``rounds`` refits were made, or fewer than half of the points would remain.
+
+    Raises:
+        BodyFitError: fewer than 10 finite points, or a degenerate (planar) set.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    if P.shape[0] < 10:
+        raise BodyFitError(f"body fit needs at least 10 points, got {P.shape[0]}")
+    least = max(10, P.shape[0] // 2)
+    body, dist = _sphere(P)
+    for _ in range(rounds):
+        resid = dist - body.radius_m
+        mad = float(np.median(np.abs(resid - np.median(resid))))
+        keep = np.abs(resid) <= sigmas * 1.4826 * mad + 1e-6
+        n_keep = int(np.count_nonzero(keep))
+        if n_keep == P.shape[0] or n_keep < least:
+            break
+        P = P[keep]
+        previous = body
+        body, dist = _sphere(P)
+        if float(np.linalg.norm(body.center_base - previous.center_base)) < settled_m:
+            break
+    return body
+
+
+def _sphere(P: NDArray[np.float64]) -> tuple[BodyEstimate, NDArray[np.float64]]:
+    """The algebraic sphere fit of finite points ``P`` (N ≥ 10) and each point's distance from
+    its centre.
+
+    With centred points ``q`` the normal equations of ``|q|² = 2 q·x + k`` split: ``x`` solves
+    ``(qᵀq) x = ½ qᵀ|q|²`` (3×3) and ``k`` is the mean of ``|q|²`` (not needed: the radius is the
+    mean distance from the centre). (Nearly) coplanar points make ``qᵀq`` singular or give an
+    absurd radius; both are refused.
+    """
     mean = P.mean(axis=0)
     Q = P - mean
-    A = np.empty((Q.shape[0], 4))
-    A[:, :3] = 2.0 * Q
-    A[:, 3] = 1.0
     b = np.einsum("ij,ij->i", Q, Q)
-    # Normal equations (4×4) of the centred points; (nearly) coplanar points make them singular
-    # or give an absurd radius, both refused below.
     try:
-        sol = np.linalg.solve(A.T @ A, A.T @ b)
+        x = np.linalg.solve(Q.T @ Q, 0.5 * (Q.T @ b))
     except np.linalg.LinAlgError:
         raise BodyFitError("body points are degenerate (no sphere fits them)") from None
-    center = mean + sol[:3]
-    dist = np.linalg.norm(P - center, axis=1)
+    center = mean + x
+    d = P - center
+    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
     radius = float(dist.mean())
     if not np.isfinite(radius) or radius <= 0.0 or radius > 1.0:
         raise BodyFitError("body points are degenerate (no sphere fits them)")
     rms = float(np.sqrt(np.mean((dist - radius) ** 2)))
-    return BodyEstimate(center_base=center, radius_m=radius, rms_m=rms)
+    return BodyEstimate(center_base=center, radius_m=radius, rms_m=rms), dist
 
 
 def surface_area_weights(

@@ -178,9 +178,17 @@ def grasp_candidates(
         d0 = radial / np.linalg.norm(radial) if np.linalg.norm(radial) > 1e-6 else np.array([1.0, 0.0, 0.0])
     d0 = d0 / np.linalg.norm(d0)
     rolls = planning.side_rolls_deg
+    rotations: dict[tuple[float, float], NDArray[np.float64]] = {}  # (roll, flip) → R, reused below
+
+    def side_rotation(roll_deg: float, flip: float) -> NDArray[np.float64]:
+        R = rotations.get((roll_deg, flip))
+        if R is None:
+            R = rotations[(roll_deg, flip)] = _side_rotation(n, d0, roll_deg, flip)
+        return R
+
     for i, roll_deg in enumerate(rolls):
         for flip in (1.0, -1.0):
-            R = _side_rotation(n, d0, roll_deg, flip)
+            R = side_rotation(roll_deg, flip)
             label = f"side roll {roll_deg:+.0f}°{' flipped' if flip < 0 else ''}"
             T = _clear_of_table(_pose(R, centre + depth * R[:, 2]), body, planning, stroke_m)
             yield GraspCandidate("side", label, T, group=1000 + i)
@@ -191,7 +199,7 @@ def grasp_candidates(
     for k, fraction in enumerate(planning.side_raise_fractions):
         for i, roll_deg in enumerate(rolls):
             for flip in (1.0, -1.0):
-                R = _side_rotation(n, d0, roll_deg, flip)
+                R = side_rotation(roll_deg, flip)
                 raise_g = _raise_in_pads(R, planning.fingers, fraction)
                 if raise_g is None:
                     continue
@@ -291,14 +299,28 @@ def check_grasp(
     profile: ProduceProfile,
     planning: PlanningConfig,
     stroke_m: float,
+    *,
+    widths: dict[tuple[float, float, float], float] | None = None,
 ) -> GraspCheck:
-    """Check one candidate against the stroke, enclosure, table and neighbours (no motion)."""
+    """Check one candidate against the stroke, enclosure, table and neighbours (no motion).
+
+    ``widths``: a cache of the produce's width along closing axes, for the candidates of one
+    target (the width depends only on the axis line: neither on the TCP position nor on which
+    finger is which).
+    """
     T = candidate.T_base_g
     R, p = T[:3, :3], T[:3, 3]
     fingers = planning.fingers
     # A robust extent along x_g: the 1st–99th percentile ignores a few flying pixels on the
     # silhouette.
-    width = _robust_extent((target.body_points_base - p) @ R[:, 0])
+    x0, x1, x2 = R[:, 0].tolist()
+    sign = 1.0 if (x0, x1, x2) >= (0.0, 0.0, 0.0) else -1.0
+    key = (round(sign * x0, 12), round(sign * x1, 12), round(sign * x2, 12))
+    width = widths.get(key) if widths is not None else None
+    if width is None:
+        width = _robust_extent(target.body_points_base @ (sign * R[:, 0]))
+        if widths is not None:
+            widths[key] = width
     if width > stroke_m - _STROKE_MARGIN_M:
         return GraspCheck(False, width, "too_wide", f"{width * 1000:.1f} mm along the closing axis > stroke")
     lo, hi = profile.diameter_range_m

@@ -357,6 +357,7 @@ class Planner:
         holder. Groups are checked lazily; rejected candidates are appended to ``rejections``.
         """
         candidates = grasp_candidates(target, body, profile, self.planning, self.stroke_m)
+        widths: dict[tuple[float, float, float], float] = {}
         for _, members in itertools.groupby(candidates, key=lambda c: (c.mode, c.group)):
             passing: list[tuple[GraspCandidate, GraspCheck]] = []
             for c in members:
@@ -366,7 +367,7 @@ class Planner:
                 if upward is not None:
                     rejections.append(Rejection(c.label, "placement", "place_upward", upward))
                     continue
-                check = check_grasp(c, target, body, profile, self.planning, self.stroke_m)
+                check = check_grasp(c, target, body, profile, self.planning, self.stroke_m, widths=widths)
                 if check.ok:
                     passing.append((c, check))
                 else:

@@ -20,8 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import CellError
-from ..perception.body_prior import BodyEstimate, BodyFitError
-from ..perception.body_prior import fit_body as _fit_sphere
+from ..perception.body_prior import BodyEstimate, BodyFitError, fit_body_trimmed
 from ..rgbd import ProduceKind
 
 __all__ = ["PlanningError", "PickTarget", "BodyEstimate", "fit_body", "target_frame", "frame_from_z"]
@@ -31,46 +30,16 @@ class PlanningError(CellError, ValueError):
     """Malformed planning input (non-finite vectors, too few body points)."""
 
 
-_TRIM_SIGMAS = 2.5
-"""Body points farther than this many robust standard deviations from the first sphere are left
-out of the refit."""
-_TRIM_ROUNDS = 8
-_TRIM_SETTLED_M = 5e-5
-"""The refit stops once the centre moves less than this (m) in a round."""
-
-
 def fit_body(points_base: ArrayLike) -> BodyEstimate:
-    """Sphere fit to the body points in ``base`` (see :func:`rog_cell.cell.perception.body_prior.fit_body`),
-    refitted without the points that lie far off the sphere.
-
-    A depth camera smears the silhouette: pixels on the mask edge get depths between the body and
-    the table behind it (flying pixels), well outside the body's surface. Left in, they pull the
-    centre down and away from the camera by millimetres, and the grasp with it. Points whose
-    distance from the fitted sphere's surface exceeds ``_TRIM_SIGMAS`` robust (MAD) standard
-    deviations are dropped and the sphere refitted, until no point is dropped or the centre
-    moves less than 0.05 mm (``_TRIM_ROUNDS`` rounds at most, keeping at least half of the
-    points).
+    """Sphere fit to the body points in ``base``, refitted without the points far off the sphere
+    (flying pixels on the silhouette; see
+    :func:`rog_cell.cell.perception.body_prior.fit_body_trimmed`).
 
     Raises:
         PlanningError: too few or degenerate points.
     """
-    P = np.asarray(points_base, dtype=np.float64).reshape(-1, 3)
-    P = P[np.all(np.isfinite(P), axis=1)]
-    least = max(10, P.shape[0] // 2)
     try:
-        body = _fit_sphere(P)
-        for _ in range(_TRIM_ROUNDS):
-            d = P - body.center_base
-            resid = np.sqrt(np.einsum("ij,ij->i", d, d)) - body.radius_m
-            mad = float(np.median(np.abs(resid - np.median(resid))))
-            keep = np.abs(resid) <= _TRIM_SIGMAS * 1.4826 * mad + 1e-6
-            if np.all(keep) or np.count_nonzero(keep) < least:
-                break
-            P = P[keep]
-            previous, body = body, _fit_sphere(P)
-            if float(np.linalg.norm(body.center_base - previous.center_base)) < _TRIM_SETTLED_M:
-                break
-        return body
+        return fit_body_trimmed(points_base)
     except BodyFitError as exc:
         raise PlanningError(str(exc)) from None
 
