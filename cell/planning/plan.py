@@ -486,6 +486,7 @@ class Planner:
         # wp3 and wp5 are reachable too, preferring one whose descent wp4 → wp5 stays on one IK
         # branch (so it can be a straight line).
         v_max = self.joint_limits.velocity
+        branch1 = cache.nearest(wp1.T_base_co, q_start).branch  # cached: wp1 was just solved
         ranked: list[tuple[float, float, NDArray[np.float64], Waypoint]] = []
         last_reject: _Reject | None = None
         for yaw, R_place in placement_rotations(R_taught_g, n_g, planning.place_yaws_deg):
@@ -493,11 +494,14 @@ class Planner:
             T_g5[:3, :3] = R_place
             T_g5[:3, 3] = p_g_star
             T_g4 = _shifted(T_g5, [0.0, 0.0, planning.place_approach_height_m])
-            try:
-                wp4 = self._ik("wp4", T_g4, wp1.q, cache)
-            except _Reject as rej:
-                last_reject = rej
+            # Ranking only: the branch wp1 is on first (a reorientation that changes branch is
+            # slow anyway); the plan's own wp4 below is the nearest solution of every branch.
+            T_co4 = T_g4 @ self.model.T_g_co
+            ik4 = ik_nearest(self.model, T_co4, wp1.q, branch=branch1)
+            if not ik4.ok or ik4.q is None:
+                last_reject = _Reject("ik", str(ik4.reason), f"wp4: {ik4.message}")
                 continue
+            wp4 = Waypoint("wp4", T_g4, T_co4, ik4.q)
             cost = float(np.max(np.abs(wp4.q - wp1.q) / v_max)) + _YAW_COST_S_PER_RAD * math.radians(abs(yaw))
             ranked.append((cost, yaw, T_g5, wp4))
         ranked.sort(key=lambda item: item[0])
