@@ -114,7 +114,7 @@ class LineOptions:
     shoulder_singular_m: float = 0.01
     max_replans: int = 4
     scale_margin: float = 0.95
-    ik_stride: int = 12
+    ik_stride: int = 24
 
     def __post_init__(self) -> None:
         positive = {
