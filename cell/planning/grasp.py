@@ -144,8 +144,14 @@ def grasp_candidates(
     profile: ProduceProfile,
     planning: PlanningConfig,
     stroke_m: float = 0.05,
+    *,
+    top_down: bool = True,
 ) -> Iterator[GraspCandidate]:
-    """Every candidate for ``target`` in the order they are tried (see the module docstring)."""
+    """Every candidate for ``target`` in the order they are tried (see the module docstring).
+
+    ``top_down=False`` leaves the top-down candidates out (the planner does when none of them
+    can place root-down: they all share the vertical approach axis).
+    """
     n = target.n_base
     down = np.array([0.0, 0.0, -1.0])
     if planning.grasp_mode == "along_normal":
@@ -163,7 +169,7 @@ def grasp_candidates(
         x00, x01 = -n1 / n_h, n0 / n_h  # z × the horizontal direction of n
     centre = body.center_base
     depth = profile.grasp_depth_m
-    for yaw_deg in planning.top_down_yaws_deg:
+    for yaw_deg in planning.top_down_yaws_deg if top_down else ():
         a = math.radians(yaw_deg)
         c, s = math.cos(a), math.sin(a)
         R = frame_from_z(down, (c * x00 - s * x01, s * x00 + c * x01, 0.0))

@@ -205,6 +205,10 @@ class _IkCache:
         return ik_nearest_of(self.model, branches, q_ref)
 
 
+_TOP_DOWN = np.diag([1.0, -1.0, -1.0, 1.0])
+"""A top-down TCP orientation (z_g straight down): what every top-down candidate shares."""
+
+
 def _shifted(T: NDArray[np.float64], offset_base: ArrayLike) -> NDArray[np.float64]:
     out = T.copy()
     out[:3, 3] = T[:3, 3] + np.asarray(offset_base, dtype=np.float64)
@@ -356,7 +360,17 @@ class Planner:
         first: the swap turns the wrist by pi at the grasp and decides the wrist turn at the
         holder. Groups are checked lazily; rejected candidates are appended to ``rejections``.
         """
-        candidates = grasp_candidates(target, body, profile, self.planning, self.stroke_m)
+        # Every top-down grasp approaches along −z: if one cannot place root-down, none can.
+        upward = (
+            self._place_upward(GraspCandidate("top_down", "top-down", _TOP_DOWN), target.n_base, R_taught_g)
+            if self.planning.grasp_mode != "along_normal"
+            else None
+        )
+        if upward is not None:
+            rejections.append(Rejection("top-down (every yaw)", "placement", "place_upward", upward))
+        candidates = grasp_candidates(
+            target, body, profile, self.planning, self.stroke_m, top_down=upward is None
+        )
         widths: dict[tuple[float, float, float], float] = {}
         for _, members in itertools.groupby(candidates, key=lambda c: (c.mode, c.group)):
             passing: list[tuple[GraspCandidate, GraspCheck]] = []
