@@ -273,7 +273,10 @@ def test_scene_shows_the_pick_live_and_the_status_rate_holds(tmp_path: Path) -> 
         assert scene.caught_up()
         stats = scene.stats
         assert stats.errors == 0
-        assert result["robot_updates"] >= 10  # the arm moved in the scene while the job ran
+        # The arm moved in the scene while the job ran (two picks last about half a second of wall
+        # time at time scale 20, at the 15 Hz joint rate: a handful of updates, fewer when the
+        # computation between motions is quicker).
+        assert result["robot_updates"] >= 3
         assert stats.cloud_updates >= 1 and stats.plan_updates >= 1
         assert result["viser"]["messages"] > 10 and result["viser"]["bytes"] > 3000 * 9
 
