@@ -49,7 +49,7 @@ from rog_cell.cell.config import CellConfig, load_config
 from rog_cell.cell.kinematics import fk_flange
 from rog_cell.cell.perception.pipeline import perceive
 from rog_cell.cell.perception.truth_segmenter import TruthSegmenter
-from rog_cell.cell.pick import _MAX_PRODUCE_PER_CAPTURE, PickRunner, _CachedSegmenter, _ExcludingSegmenter
+from rog_cell.cell.pick import MAX_PRODUCE_PER_CAPTURE, CachedSegmenter, ExcludingSegmenter, PickRunner
 from rog_cell.cell.planning import PickTarget, Plan, PlanFailure
 from rog_cell.cell.planning import plan as plan_module
 from rog_cell.cell.rgbd import RgbdFrame
@@ -79,7 +79,7 @@ def build_targets(config: CellConfig, n: int, seed: int) -> tuple[SimCell, list[
     """The sim cell and ``(case label, target)`` for every pick attempt on ``n`` seeded scenes.
 
     As the pick runner does: the frame is segmented once; when a produce cannot be planned the
-    next one in the same frame is tried (at most ``_MAX_PRODUCE_PER_CAPTURE``), so a cluttered
+    next one in the same frame is tried (at most ``MAX_PRODUCE_PER_CAPTURE``), so a cluttered
     scene can give several targets and a frame without a perceived root gives none.
     """
     spec0 = SceneSpec(kind="tomato", count=1)
@@ -102,19 +102,19 @@ def build_targets(config: CellConfig, n: int, seed: int) -> tuple[SimCell, list[
         cell.world.load_scene(make_scene(config, SceneSpec(kind=produce, count=count), seed + i))
         frame = asyncio.run(capture())
         inner = cell.segmenter if cell.segmenter is not None else TruthSegmenter.for_frame(frame)
-        cached = _CachedSegmenter(inner)
+        cached = CachedSegmenter(inner)
         excluded: list[NDArray[np.float64]] = []
-        for _ in range(_MAX_PRODUCE_PER_CAPTURE):
+        for _ in range(MAX_PRODUCE_PER_CAPTURE):
             result = perceive(
                 frame,
-                _ExcludingSegmenter(cached, excluded),
+                ExcludingSegmenter(cached, excluded),
                 produce=produce,  # type: ignore[arg-type]
                 T_base_ca=T_base_ca,
                 cfg=config.perception,
             )
             if result.status != "ok" or result.body_mask is None:
                 break
-            target = runner._target(result, frame, T_base_ca)
+            target = runner.pick_target(result, frame, T_base_ca)
             out.append((f"{produce}/{scene}", target))
             if isinstance(planner.plan_pick(target, HOLDER, holder, q_start=q_obs), Plan):
                 break

@@ -33,7 +33,15 @@ from .planning import PickTarget, Plan, PlanFailure, Planner
 from .records import PhaseTiming, PickOutcome, PickPhase, PickRecord
 from .rgbd import ProduceKind, RgbdFrame
 
-__all__ = ["PickInterrupted", "PickContext", "PickRunner", "PhaseListener"]
+__all__ = [
+    "PickInterrupted",
+    "PickContext",
+    "PickRunner",
+    "PhaseListener",
+    "CachedSegmenter",
+    "ExcludingSegmenter",
+    "MAX_PRODUCE_PER_CAPTURE",
+]
 
 PhaseListener = Callable[[PickPhase, dict[str, Any]], None]
 """Called at the start of each phase with details (the controller publishes events from it)."""
@@ -42,7 +50,7 @@ _MOTION_TIMEOUT_MARGIN_S = 5.0
 _OBSTACLE_MIN_HEIGHT_M = 0.006
 _OBSTACLE_STRIDE = 3
 _MAX_BODY_POINTS = 600
-_MAX_PRODUCE_PER_CAPTURE = 8
+MAX_PRODUCE_PER_CAPTURE = 8
 """How many produce of one capture are tried (as many as a cluttered scene holds) before the pick
 reports why none could be picked."""
 _OBSTACLE_WINDOW_M = 0.06
@@ -81,7 +89,7 @@ class PickContext:
     """Image positions (u, v) of produce that could not be planned (skipped until the table changes)."""
 
 
-class _CachedSegmenter:
+class CachedSegmenter:
     """Segments each frame once (keyed on the image array), for retries on the same capture."""
 
     def __init__(self, inner: Segmenter) -> None:
@@ -96,7 +104,7 @@ class _CachedSegmenter:
         return list(self._instances)
 
 
-class _ExcludingSegmenter:
+class ExcludingSegmenter:
     """Hides bodies (and their roots) whose mask contains an excluded pixel."""
 
     def __init__(self, inner: Segmenter, excluded: list[NDArray[np.float64]]) -> None:
@@ -195,9 +203,12 @@ class PickRunner:
             return
         await self._move(plan_joint_motion(q_now, q_goal, self.ctx.planner.joint_limits))
 
-    def _target(
+    def pick_target(
         self, result: PerceptionResult, frame: RgbdFrame, T_base_ca: NDArray[np.float64]
     ) -> PickTarget:
+        """What the planner gets for one perceived produce: root centroid and normal, the body's
+        points (at most ``_MAX_BODY_POINTS``) and the neighbours' points near the body, in ``base``
+        (m), from a successful perception ``result`` on ``frame`` taken at camera pose ``T_base_ca``."""
         assert result.centroid_base is not None and result.normal_base is not None and result.produce
         body_ca = result.body_points_ca
         if body_ca.shape[0] > _MAX_BODY_POINTS:  # plenty for the sphere fit and the width check
@@ -260,7 +271,7 @@ class PickRunner:
         T_co_ca = ctx.model.T_co_ca if ctx.camera_mount is None else ctx.camera_mount.T_co_ca
         T_base_ca = fk_flange(ctx.model, ctx.robot.state().q) @ T_co_ca
         inner = ctx.segmenter if ctx.segmenter is not None else TruthSegmenter.for_frame(frame)
-        cached = _CachedSegmenter(inner)  # the frame is segmented once, whatever is retried
+        cached = CachedSegmenter(inner)  # the frame is segmented once, whatever is retried
         skipped: list[dict[str, Any]] = []
         plan: Plan | PlanFailure | None = None
         # A produce whose root this frame does not measure well enough (too few points) is skipped
@@ -268,9 +279,9 @@ class PickRunner:
         unmeasured: list[NDArray[np.float64]] = []
         unmeasured_reasons: list[str] = []
         first_unmeasured: tuple[PerceptionResult, dict[str, Any], dict[str, Any]] | None = None
-        for _ in range(_MAX_PRODUCE_PER_CAPTURE):
+        for _ in range(MAX_PRODUCE_PER_CAPTURE):
             # A produce that cannot be grasped is skipped for the next one in the same frame.
-            segmenter = _ExcludingSegmenter(cached, [*ctx.excluded_px, *unmeasured])
+            segmenter = ExcludingSegmenter(cached, [*ctx.excluded_px, *unmeasured])
             with ctx.compute():
                 result = perceive(
                     frame, segmenter, produce=produce, T_base_ca=T_base_ca, cfg=ctx.config.perception
@@ -293,7 +304,7 @@ class PickRunner:
             record.produce = result.produce
             t_plan = time.perf_counter()
             with ctx.compute():
-                target = self._target(result, frame, T_base_ca)
+                target = self.pick_target(result, frame, T_base_ca)
                 plan = planner.plan_pick(target, holder_id, T_base_co_star, q_start=ctx.robot.state().q)
             record.perception["plan_ms"] = (time.perf_counter() - t_plan) * 1e3
             if isinstance(plan, Plan):
