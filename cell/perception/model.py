@@ -82,6 +82,21 @@ def _conv_bn(c_in: int, c_out: int, *, stride: int = 1) -> nn.Sequential:
     )
 
 
+def _resize(x: torch.Tensor, size: torch.Size | tuple[int, int]) -> torch.Tensor:
+    """Bilinear resize (``align_corners=False``) to ``size`` (h, w).
+
+    bfloat16 tensors are resized in float32 and converted back (channels-last): PyTorch's CPU
+    bilinear kernel is 2–3× slower in bfloat16, and worst for few channels in channels-last
+    memory (the 4-channel output: 2 ms instead of 0.3 ms). float32 tensors take the plain path,
+    so training is unaffected.
+    """
+    if x.dtype != torch.bfloat16:
+        return F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+    src = x.float() if x.shape[1] > 8 else x.float().contiguous()  # few channels: NCHW is faster
+    y = F.interpolate(src, size=size, mode="bilinear", align_corners=False)
+    return y.to(torch.bfloat16).contiguous(memory_format=torch.channels_last)
+
+
 class _Up(nn.Module):
     """Bilinear upsampling to the skip's size, concatenation, one 3×3 convolution."""
 
@@ -90,7 +105,7 @@ class _Up(nn.Module):
         self.conv = _conv_bn(c_low + c_skip, c_out)
 
     def forward(self, low: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
-        up = F.interpolate(low, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+        up = _resize(low, skip.shape[-2:])
         return self.conv(torch.cat([up, skip], dim=1))
 
 
@@ -126,7 +141,7 @@ class RootSegNet(nn.Module):
         x3 = self.down3(x2)
         x4 = self.down4(x3)
         y = self.up1(self.up2(self.up3(x4, x3), x2), x1)
-        coarse = F.interpolate(self.coarse(y), size=x.shape[-2:], mode="bilinear", align_corners=False)
+        coarse = _resize(self.coarse(y), x.shape[-2:])
         return coarse + self.refine(torch.cat([x, coarse], dim=1))
 
 
