@@ -187,9 +187,9 @@ class _IkCache:
     """The analytic IK branches of each flange pose solved during one plan (keyed by its bytes).
 
     The planner asks for some poses more than once from different reference joints (the grasp
-    in the candidate ranking and in the plan, wp4 in the yaw ranking and after wp3, ...): each
-    is solved once and the nearest in-limit solution picked per reference, which is exactly what
-    ``ik_nearest`` returns.
+    in the candidate ranking and in the plan, the yaw-0 placement in the ranking and as wp5,
+    ...): each is solved once and the nearest in-limit solution picked per reference, which is
+    exactly what ``ik_nearest`` returns.
     """
 
     def __init__(self, model: Fr5Model) -> None:
@@ -205,8 +205,8 @@ class _IkCache:
         return ik_nearest_of(self.model, branches, q_ref)
 
 
-_TOP_DOWN = np.diag([1.0, -1.0, -1.0, 1.0])
-"""A top-down TCP orientation (z_g straight down): what every top-down candidate shares."""
+_DOWN = np.array([0.0, 0.0, -1.0])
+"""The approach axis z_g (base) that every top-down candidate shares."""
 
 
 def _shifted(T: NDArray[np.float64], offset_base: ArrayLike) -> NDArray[np.float64]:
@@ -327,16 +327,15 @@ class Planner:
         travel = np.abs(ik1.q - q0) + np.abs(ik5.q - ik1.q)
         return float(np.max(travel / self.joint_limits.velocity))
 
-    def _place_upward(
-        self, candidate: GraspCandidate, n_base: NDArray[np.float64], R_taught_g: NDArray[np.float64]
-    ) -> str | None:
-        """Why ``candidate`` cannot place root-down without the gripper pointing up, or ``None``.
+    def _place_upward(self, z_g: NDArray[np.float64], n_base: NDArray[np.float64]) -> str | None:
+        """Why a grasp approaching along ``z_g`` (base) cannot place root-down without the gripper
+        pointing up, or ``None``.
 
         Placement feasibility depends only on the grasp: where z_g ends once n_g points down.
         """
         # Whatever the free yaw, R_place·n_g = −z fixes z_g·n: the approach axis ends at elevation
         # asin(−z_g·n) above horizontal (the same as place_elevation of any placement rotation).
-        z_dot_n = float(candidate.T_base_g[:3, 2] @ n_base)
+        z_dot_n = float(z_g @ n_base)
         elevation = math.degrees(math.asin(max(-1.0, min(1.0, -z_dot_n))))
         if elevation > self.planning.max_place_elevation_deg + 1e-6:
             return f"gripper would point {elevation:.0f}° up at the holder"
@@ -361,15 +360,13 @@ class Planner:
         holder. Groups are checked lazily; rejected candidates are appended to ``rejections``.
         """
         # Every top-down grasp approaches along −z: if one cannot place root-down, none can.
-        upward = (
-            self._place_upward(GraspCandidate("top_down", "top-down", _TOP_DOWN), target.n_base, R_taught_g)
-            if self.planning.grasp_mode != "along_normal"
-            else None
+        top_down_upward = (
+            self._place_upward(_DOWN, target.n_base) if self.planning.grasp_mode != "along_normal" else None
         )
-        if upward is not None:
-            rejections.append(Rejection("top-down (every yaw)", "placement", "place_upward", upward))
+        if top_down_upward is not None:
+            rejections.append(Rejection("top-down (every yaw)", "placement", "place_upward", top_down_upward))
         candidates = grasp_candidates(
-            target, body, profile, self.planning, self.stroke_m, top_down=upward is None
+            target, body, profile, self.planning, self.stroke_m, top_down=top_down_upward is None
         )
         widths: dict[tuple[float, float, float], float] = {}
         for _, members in itertools.groupby(candidates, key=lambda c: (c.mode, c.group)):
@@ -377,7 +374,7 @@ class Planner:
             for c in members:
                 # Cheapest first: where the approach axis ends once the root points down depends
                 # only on the grasp orientation.
-                upward = self._place_upward(c, target.n_base, R_taught_g)
+                upward = self._place_upward(c.T_base_g[:3, 2], target.n_base)
                 if upward is not None:
                     rejections.append(Rejection(c.label, "placement", "place_upward", upward))
                     continue
