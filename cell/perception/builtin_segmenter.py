@@ -164,7 +164,8 @@ def make_input(
     has = valid_s > 1e-3
     depth_s = np.divide(depth_sum, valid_s, out=np.zeros_like(depth_sum), where=has)
     sample = depth_s[::4, ::4]
-    median = _median(sample[sample > 0])
+    sample = sample[sample > 0]
+    median = float(np.median(sample)) if sample.size else 0.0
     out = np.empty((IN_CHANNELS, h, w), np.float32)
     rel = out[3]
     np.subtract(depth_s, np.float32(median), out=rel)
@@ -178,18 +179,6 @@ def make_input(
     colour -= np.float32(1.0)
     out[4] = valid_s
     return out
-
-
-def _median(x: NDArray[np.float32]) -> float:
-    """Median of a 1-D array (the mean of the two middle values for an even count; 0 when empty)."""
-    n = int(x.size)
-    if n == 0:
-        return 0.0
-    k = n // 2
-    if n % 2:
-        return float(np.partition(x, k)[k])
-    part = np.partition(x, (k - 1, k))
-    return 0.5 * (float(part[k - 1]) + float(part[k]))
 
 
 def _grow_to_nearest(labels: NDArray[np.int32], region: NDArray[np.bool_]) -> None:
