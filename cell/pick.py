@@ -25,7 +25,7 @@ from .config import CellConfig
 from .devices import Camera, Gripper, Robot, Trajectory
 from .kinematics import Fr5Model, fk_flange
 from .motion import plan_joint_motion
-from .perception.geometry import backproject_mask, transform_points
+from .perception.geometry import backproject_pixels, transform_points
 from .perception.pipeline import PerceptionResult, perceive
 from .perception.segmentation import Instance, Segmenter
 from .perception.truth_segmenter import TruthSegmenter
@@ -48,7 +48,7 @@ PhaseListener = Callable[[PickPhase, dict[str, Any]], None]
 
 _MOTION_TIMEOUT_MARGIN_S = 5.0
 _OBSTACLE_MIN_HEIGHT_M = 0.006
-_OBSTACLE_STRIDE = 3
+_OBSTACLE_STRIDE = 2
 _MAX_BODY_POINTS = 600
 MAX_PRODUCE_PER_CAPTURE = 8
 """How many produce of one capture are tried (as many as a cluttered scene holds) before the pick
@@ -216,30 +216,7 @@ class PickRunner:
         body_base = transform_points(T_base_ca, body_ca)
         obstacles = np.zeros((0, 3))
         if result.body_mask is not None:
-            cfg = self.ctx.config.perception
-            # Neighbours matter only near the grasp: look in a window around the body that
-            # spans the finger volume and the approach (a few centimetres) at its depth.
-            vs, us = np.nonzero(result.body_mask)
-            z = float(np.median(frame.depth_m[vs, us][frame.depth_m[vs, us] > 0])) if vs.size else 0.3
-            margin = int(frame.intrinsics.fx * _OBSTACLE_WINDOW_M / max(z, 0.05))
-            h, w = result.body_mask.shape
-            window = np.zeros((h, w), bool)
-            window[
-                max(vs.min() - margin, 0) : vs.max() + margin + 1,
-                max(us.min() - margin, 0) : us.max() + margin + 1,
-            ] = True
-            others = window & ~_dilate(result.body_mask, 3)
-            pts = backproject_mask(
-                frame.depth_m,
-                others,
-                frame.intrinsics,
-                depth_min_m=cfg.depth_min_m,
-                depth_max_m=cfg.depth_max_m,
-                stride=_OBSTACLE_STRIDE,
-            )
-            all_base = transform_points(T_base_ca, pts.points_ca)
-            table_z = self.ctx.config.planning.table.height_m
-            obstacles = all_base[all_base[:, 2] > table_z + _OBSTACLE_MIN_HEIGHT_M]
+            obstacles = self._neighbour_points(result.body_mask, frame, T_base_ca)
         return PickTarget(
             produce=result.produce,
             c_base=result.centroid_base,
@@ -248,6 +225,46 @@ class PickRunner:
             obstacle_points_base=obstacles,
             score=float(result.score or 0.0),
         )
+
+    def _neighbour_points(
+        self, body_mask: NDArray[np.bool_], frame: RgbdFrame, T_base_ca: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Points (``base``, m) of everything above the table near the body but not on it.
+
+        Neighbours matter only near the grasp: the search covers a window around the body's box
+        that spans the finger volume and the approach (``_OBSTACLE_WINDOW_M`` at the body's
+        depth), sampled every ``_OBSTACLE_STRIDE`` pixels along rows and columns, off the body
+        dilated by 3 px. Only that window of the frame is read.
+        """
+        rows = np.flatnonzero(body_mask.any(axis=1))
+        if rows.size == 0:
+            return np.zeros((0, 3))
+        cols = np.flatnonzero(body_mask.any(axis=0))
+        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        scale = frame.depth_scale_m
+        box_depth = frame.depth[r0:r1, c0:c1][body_mask[r0:r1, c0:c1]]
+        box_depth = box_depth[box_depth > 0]
+        z = float(np.median(box_depth)) * scale if box_depth.size else 0.3
+        margin = int(frame.intrinsics.fx * _OBSTACLE_WINDOW_M / max(z, 0.05))
+        h, w = body_mask.shape
+        y0, y1 = max(r0 - margin, 0), min(r1 + margin, h)
+        x0, x1 = max(c0 - margin, 0), min(c1 + margin, w)
+        s = _OBSTACLE_STRIDE
+        off_body = ~_dilate(body_mask[y0:y1, x0:x1], 3)[::s, ::s]
+        z_m = frame.depth[y0:y1:s, x0:x1:s].astype(np.float64) * scale
+        # Height above base of each sample: z_base = (r₂·ray)·z + t_z, with the ray (u−cx)/fx,
+        # (v−cy)/fy, 1 separable in u and v; most of the window is table and drops out here.
+        K, r2 = frame.intrinsics, T_base_ca[2, :3]
+        u = np.arange(x0, x1, s, dtype=np.float64)
+        v = np.arange(y0, y1, s, dtype=np.float64)
+        ray_z = (r2[0] * (u - K.cx) / K.fx)[None, :] + (r2[1] * (v - K.cy) / K.fy + r2[2])[:, None]
+        min_z = self.ctx.config.planning.table.height_m + _OBSTACLE_MIN_HEIGHT_M
+        cfg = self.ctx.config.perception
+        keep = off_body & (z_m >= cfg.depth_min_m) & (z_m <= cfg.depth_max_m)
+        keep &= ray_z * z_m + T_base_ca[2, 3] > min_z
+        iv, iu = np.nonzero(keep)
+        pts = backproject_pixels(u[iu], v[iv], z_m[iv, iu], K)
+        return transform_points(T_base_ca, pts)
 
     # -- the cycle -----------------------------------------------------------------------------
 

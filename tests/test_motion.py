@@ -21,6 +21,7 @@ from rog_cell.cell.motion import (
     MotionInputError,
     PositionLimitError,
     calculate,
+    cartesian_line,
     fr5_joint_limits,
     plan_joint_motion,
     plan_joint_path,
@@ -678,3 +679,50 @@ class TestRuckigBoundaryInputs:
             max_jerk=[40.0, 60.0],
         )
         assert seg.duration == pytest.approx(0.4, rel=0.02)
+
+
+class TestInterpolatedTracking:
+    """IK on every ``ik_stride``-th sample, splines between, refined where FK leaves the line."""
+
+    def test_same_verdicts_as_ik_on_every_sample(
+        self,
+        model: Fr5Model,
+        kin: Fr5LineKinematics,
+        fr5_limits: JointLimits,
+        cart_limits: CartesianLimits,
+        monkeypatch: pytest.MonkeyPatch,
+    ) -> None:
+        strides: list[int | None] = []
+        track = cartesian_line._track
+
+        def recording(*args, stride=None, **kwargs):  # type: ignore[no-untyped-def]
+            strides.append(stride)
+            return track(*args, stride=stride, **kwargs)
+
+        monkeypatch.setattr(cartesian_line, "_track", recording)
+        rng = np.random.default_rng(7)
+        every = LineOptions(ik_stride=1)
+        refined = 0
+        for _ in range(60):
+            q0 = Q_WORK + rng.uniform(-0.5, 0.5, 6)
+            T0 = fk_flange(model, q0) @ model.T_co_g
+            T1 = T0.copy()
+            T1[:3, 3] += rng.normal(size=3) * 0.12
+            strides.clear()
+            fast = plan_straight_line(q0, T1, kin, fr5_limits, cart_limits, T_co_tcp=model.T_co_g)
+            refined += 6 in strides
+            exact = plan_straight_line(
+                q0, T1, kin, fr5_limits, cart_limits, T_co_tcp=model.T_co_g, options=every
+            )
+            assert fast.check.feasible == exact.check.feasible
+            assert fast.check.reason == exact.check.reason
+            if fast.trajectory is None or exact.trajectory is None:
+                continue
+            # Interpolated joints may differentiate to other peaks (hence other time scaling and
+            # sample counts), but start and end at the same joints and stay on the line.
+            q_fast, q_exact = fast.trajectory.samples.q, exact.trajectory.samples.q
+            np.testing.assert_allclose(q_fast[[0, -1]], q_exact[[0, -1]], atol=1e-9)
+            T_fk = tcp_poses(model, q_fast)
+            dist, _ = line_distance(T_fk[:, :3, 3], T0[:3, 3], T1[:3, 3])
+            assert dist.max() <= LineOptions().line_tolerance_m
+        assert refined > 0  # the finer stride was exercised

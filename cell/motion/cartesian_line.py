@@ -103,7 +103,8 @@ class LineOptions:
         scale_margin: safety factor applied on each rescale (the new peak is this fraction of the limit).
         ik_stride: solve IK on every ``ik_stride``-th sample (and the last) and interpolate the joints
             in between with a cubic Hermite spline; every sample is then still checked by FK against
-            the line, and the segment is re-tracked with IK on every sample if that check fails.
+            the line; if that check fails the segment is re-tracked with knots four times closer,
+            then with IK on every sample.
     """
 
     rate_hz: float = 125.0
@@ -359,7 +360,9 @@ def _track(
     IK runs on every ``stride``-th sample (the knots, the last sample included) with the
     per-knot checks; the joints in between are interpolated (:func:`_hermite`). Every sample is
     then checked for the joint range, singularity proximity and, by FK, its distance from the line.
-    With ``stride > 1`` a failed FK check re-tracks the segment with IK on every sample.
+    With ``stride > 1`` a failed FK check re-tracks the segment with a quarter of the stride (IK on
+    every sample once the stride is below 8); a failed knot (no IK, a jump) re-tracks it with IK on
+    every sample, to report exactly which joint fails and when.
     """
     step = options.ik_stride if stride is None else stride
     if geometry.length_m > 0.0 and geometry.angle_rad > 0.0:
@@ -485,7 +488,10 @@ def _track(
     orientation_error = float(np.max(np.arccos(cos)))
     if deviation > options.line_tolerance_m or orientation_error > options.orientation_tolerance_rad:
         if step > 1:
-            return _track(profile, geometry, q_start, kinematics, joint_limits, options, stride=1)
+            # The spline between knots strays from the line: knots closer together (a quarter
+            # of the stride) usually suffice; IK on every sample is the last resort.
+            finer = step // _REFINE_FACTOR if step >= 2 * _REFINE_FACTOR else 1
+            return _track(profile, geometry, q_start, kinematics, joint_limits, options, stride=finer)
         return _fail(
             "deviation",
             f"FK leaves the line by {deviation * 1e3:.3f} mm / {orientation_error:.2e} rad",
@@ -500,6 +506,9 @@ def _track(
         orientation_error_rad=orientation_error,
     )
 
+
+_REFINE_FACTOR = 4
+"""A stride whose interpolated samples fail the FK check is retried this many times finer."""
 
 _BRANCH_AWARE: dict[object, bool] = {}
 
