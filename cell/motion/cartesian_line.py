@@ -482,7 +482,8 @@ def _track(
     direction = direction / geometry.length_m if geometry.length_m > 0.0 else direction
     offset = T_fk[:, :3, 3] - p0
     along = offset @ direction
-    deviation = float(np.max(np.linalg.norm(offset - along[:, None] * direction, axis=1)))
+    off_line = offset - along[:, None] * direction
+    deviation = math.sqrt(float(np.max(np.einsum("ij,ij->i", off_line, off_line))))
     R_err = np.einsum("nji,njk->nik", T_fk[:, :3, :3], poses[:, :3, :3])
     cos = np.clip((np.trace(R_err, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
     orientation_error = float(np.max(np.arccos(cos)))

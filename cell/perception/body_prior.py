@@ -61,7 +61,7 @@ def fit_body(points: ArrayLike) -> BodyEstimate:
         BodyFitError: fewer than 10 finite points, or a degenerate (planar) set.
     """
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    P = P[np.all(np.isfinite(P), axis=1)]
+    P = _finite_rows(P)
     if P.shape[0] < 10:
         raise BodyFitError(f"body fit needs at least 10 points, got {P.shape[0]}")
     return _sphere(P)[0]
@@ -83,7 +83,7 @@ def fit_body_trimmed(
         BodyFitError: fewer than 10 finite points, or a degenerate (planar) set.
     """
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    P = P[np.all(np.isfinite(P), axis=1)]
+    P = _finite_rows(P)
     if P.shape[0] < 10:
         raise BodyFitError(f"body fit needs at least 10 points, got {P.shape[0]}")
     least = max(10, P.shape[0] // 2)
@@ -101,6 +101,12 @@ def fit_body_trimmed(
         if float(np.linalg.norm(body.center_base - previous.center_base)) < settled_m:
             break
     return body
+
+
+def _finite_rows(P: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The rows of ``P`` (N, 3) with no NaN or infinity (``P`` itself when all are finite)."""
+    finite = np.isfinite(P)
+    return P if finite.all() else P[finite[:, 0] & finite[:, 1] & finite[:, 2]]
 
 
 def _sphere(P: NDArray[np.float64]) -> tuple[BodyEstimate, NDArray[np.float64]]:

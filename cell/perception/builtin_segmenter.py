@@ -404,14 +404,19 @@ def refine_root_by_colour(
     if np.count_nonzero(interior) < 8 or np.count_nonzero(ring) < 8 or not band.any():
         return root
 
+    # Per-pixel features over the crop once. Sums over the 3 channels or features are written
+    # out: numpy's reduction along a length-3 last axis is ~10x slower (same values).
+    c = rgb.astype(np.float32)
+    total = c[..., 0] + c[..., 1] + c[..., 2] + np.float32(1.0)
+    feature_maps = (c[..., 0] / total, c[..., 1] / total, np.float32(0.1) * np.log(total))
+
     def features(where: NDArray[np.bool_]) -> NDArray[np.float32]:
-        c = rgb[where].astype(np.float32)  # only the pixels the model needs
-        total = c.sum(axis=1, keepdims=True) + 1.0
-        return np.concatenate([c[:, :2] / total, 0.1 * np.log(total)], axis=1)
+        return np.stack([m[where] for m in feature_maps], axis=1)
 
     def log_density(x: NDArray[np.float32], sample: NDArray[np.float32]) -> NDArray[np.float32]:
         mean, var = sample.mean(axis=0), sample.var(axis=0) + 1e-4
-        return -0.5 * (((x - mean) ** 2) / var + np.log(var)).sum(axis=1)
+        terms = ((x - mean) ** 2) / var + np.log(var)
+        return -0.5 * (terms[:, 0] + terms[:, 1] + terms[:, 2])
 
     fb = features(band)
     score = (

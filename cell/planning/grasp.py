@@ -372,7 +372,8 @@ def check_grasp(
         )
         local_obs = near @ R
         for centre, half in boxes:
-            inside = np.all(np.abs(local_obs - centre) <= half + _NEIGHBOUR_MARGIN_M, axis=1)
+            within = np.abs(local_obs - centre) <= half + _NEIGHBOUR_MARGIN_M
+            inside = within[:, 0] & within[:, 1] & within[:, 2]  # all(axis=1), written out: faster
             count = int(np.count_nonzero(inside))
             if count > 3:
                 return GraspCheck(
