@@ -339,6 +339,10 @@ class PerceptionConfig(_Strict):
     min_root_points: Annotated[int, Field(ge=3)] = 50
     depth_min_m: Annotated[float, Field(ge=0.0)] = 0.07
     depth_max_m: Annotated[float, Field(gt=0.0)] = 0.6
+    prefer_facing_root_deg: Annotated[float, Field(gt=0.0, le=90.0)] | None = 20.0
+    """Instance choice: among whole bodies (and among cut ones), prefer those whose root faces the
+    camera within about this angle before the score order (``null``: whole bodies, then score, as
+    in the paper). A root seen at a grazing angle gives a worse normal."""
     body_prior_sigma_deg: Annotated[float, Field(ge=0.0, le=45.0)] = 0.5
     """``robust`` only: fuse the root-plane normal with the body-centre → root direction, this
     uncertain (degrees); 0 turns it off. Chosen on held-out renders (bench/perception.py)."""

@@ -68,6 +68,7 @@ perception:
     weights: null      # null = the shipped built-in weights
   estimator: robust    # robust | svd (the paper's plain least-squares fit)
   min_root_points: 50
+  prefer_facing_root_deg: 20   # pick produce whose root faces the camera first; null = paper order
   depth_min_m: 0.07
   depth_max_m: 0.6
 

@@ -303,6 +303,16 @@ class TestPerceiveAnalytic:
         assert res.ok and _deg(res.normal_ca, scene.axis_ca) < 2.0
 
 
+class _Fixed:
+    """A segmenter that returns the given instances."""
+
+    def __init__(self, instances: list[Instance]) -> None:
+        self.instances = instances
+
+    def segment(self, rgb: np.ndarray, depth_m: np.ndarray) -> list[Instance]:
+        return list(self.instances)
+
+
 class TestInstanceChoice:
     def _masks(self) -> tuple[np.ndarray, ...]:
         a = np.zeros((K.height, K.width), dtype=bool)
@@ -367,6 +377,60 @@ class TestInstanceChoice:
         # With only cut bodies the cut one is still taken.
         only_cut = choose_instances(insts[:2])
         assert only_cut is not None and only_cut.body.mask is cut
+
+    @staticmethod
+    def _disk_masks(cx: int, cy: int, r: int, root_dx: int) -> tuple[np.ndarray, np.ndarray]:
+        """A round body of radius ``r`` px at (cx, cy) and a 5 px root ``root_dx`` px right of centre."""
+        yy, xx = np.mgrid[: K.height, : K.width]
+        body = (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
+        root = (xx - cx - root_dx) ** 2 + (yy - cy) ** 2 <= 25
+        return body, root
+
+    def test_a_root_facing_the_camera_before_a_higher_score(self) -> None:
+        graze_b, graze_r = self._disk_masks(60, 60, 30, 22)  # root near the silhouette: ~47° off
+        face_b, face_r = self._disk_masks(200, 140, 30, 5)  # near the centre: ~10° off
+        insts = [
+            Instance("body", graze_b, 0.95, "tomato"),
+            Instance("root", graze_r, 0.9),
+            Instance("body", face_b, 0.7, "tomato"),
+            Instance("root", face_r, 0.8),
+        ]
+        choice = choose_instances(insts, prefer_facing_root_deg=20.0)
+        assert choice is not None and choice.body.mask is face_b and choice.root is not None
+        assert choice.root.mask is face_r
+        # Without the preference (and when no root faces the camera) the paper's score order holds.
+        paper = choose_instances(insts)
+        assert paper is not None and paper.body.mask is graze_b
+        strict = choose_instances(insts, prefer_facing_root_deg=5.0)
+        assert strict is not None and strict.body.mask is graze_b
+
+    def test_a_whole_body_before_a_cut_one_with_a_facing_root(self) -> None:
+        graze_b, graze_r = self._disk_masks(60, 60, 30, 22)
+        cut_b, cut_r = self._disk_masks(K.width - 20, 140, 30, 3)  # crosses the right border
+        insts = [
+            Instance("body", cut_b, 0.99, "tomato"),
+            Instance("root", cut_r, 0.9),
+            Instance("body", graze_b, 0.6, "tomato"),
+            Instance("root", graze_r, 0.8),
+        ]
+        choice = choose_instances(insts, prefer_facing_root_deg=20.0)
+        assert choice is not None and choice.body.mask is graze_b
+
+    def test_the_config_turns_the_facing_preference_on(self) -> None:
+        graze_b, graze_r = self._disk_masks(60, 60, 30, 22)
+        face_b, face_r = self._disk_masks(200, 140, 30, 5)
+        insts = [
+            Instance("body", graze_b, 0.95, "tomato"),
+            Instance("root", graze_r, 0.9),
+            Instance("body", face_b, 0.7, "tomato"),
+            Instance("root", face_r, 0.8),
+        ]
+        depth = np.full((K.height, K.width), 3000, np.uint16)  # flat, 0.3 m: every root fits
+        frame = RgbdFrame(np.zeros((K.height, K.width, 3), np.uint8), depth, 1e-4, K)
+        chosen = perceive(frame, _Fixed(insts), cfg=PerceptionConfig())
+        paper = perceive(frame, _Fixed(insts), cfg=PerceptionConfig(prefer_facing_root_deg=None))
+        assert chosen.root_mask is not None and np.array_equal(chosen.root_mask, face_r)
+        assert paper.root_mask is not None and np.array_equal(paper.root_mask, graze_r)
 
     def test_no_root_anywhere(self) -> None:
         a, _, b, _ = self._masks()

@@ -215,10 +215,10 @@ def split_instances(
     labels = np.zeros((h, w), np.int32)
     if not body.any():
         return labels
-    ys, xs = np.nonzero(body)
+    rows, cols = np.flatnonzero(body.any(axis=1)), np.flatnonzero(body.any(axis=0))
     m = 1 + extend_px
-    y0, y1 = max(int(ys.min()) - m, 0), min(int(ys.max()) + 1 + m, h)
-    x0, x1 = max(int(xs.min()) - m, 0), min(int(xs.max()) + 1 + m, w)
+    y0, y1 = max(int(rows[0]) - m, 0), min(int(rows[-1]) + 1 + m, h)
+    x0, x1 = max(int(cols[0]) - m, 0), min(int(cols[-1]) + 1 + m, w)
     b = body[y0:y1, x0:x1]
     c = core[y0:y1, x0:x1]
     n, seed_lab, stats, _ = cv2.connectedComponentsWithStats(
@@ -352,7 +352,15 @@ def decode(
 
 def _label_boxes(labels: NDArray[np.int32], n: int) -> NDArray[np.int64]:
     """(n + 1, 4) half-open boxes ``x0, y0, x1, y1`` of each label (row 0 unused)."""
-    ys, xs = np.nonzero(labels)
+    labelled = labels > 0
+    rows, cols = np.flatnonzero(labelled.any(axis=1)), np.flatnonzero(labelled.any(axis=0))
+    if rows.size == 0:
+        ys = xs = np.zeros(0, np.intp)
+    else:  # search only the labels' bounding box
+        y0, x0 = int(rows[0]), int(cols[0])
+        ys, xs = np.nonzero(labels[y0 : int(rows[-1]) + 1, x0 : int(cols[-1]) + 1])
+        ys += y0
+        xs += x0
     lab = labels[ys, xs]
     boxes = np.zeros((n + 1, 4), np.int64)
     boxes[:, 0] = labels.shape[1]

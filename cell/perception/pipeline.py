@@ -4,10 +4,12 @@ DESIGN.md "Perception" (paper §III-A), steps 2–6:
 
 1. segment body and root instances (any :class:`~.segmentation.Segmenter`);
 2. choose the produce: bodies of the requested type (all types when none is requested), whole
-   bodies before those cut by the image border, then by descending score (ties: larger area);
-   the first body that a root instance intersects is taken,
-   with the root instance of largest overlap (so a top-scoring body whose root is hidden does not
-   hide a neighbour whose root is visible);
+   bodies before those cut by the image border, then those whose root faces the camera (its
+   image centroid within ``sin(prefer_facing_root_deg)`` body radii of the body's; about that
+   angle from the line of sight), then by descending score (ties: larger area); each body's root
+   is the root instance of largest overlap with it, and a body that no root intersects is passed
+   over (so a top-scoring body whose root is hidden does not hide a neighbour whose root is
+   visible);
 3. back-project the root pixels with valid depth (and the body pixels, for the body centroid);
 4. fit the plane (``robust`` by default, or the paper's ``svd``) in the camera frame ``ca``;
    ``robust`` then refits it with area weights and fuses the body-centre direction
@@ -239,13 +241,26 @@ def _check_instances(instances: list[Instance], shape: tuple[int, int]) -> None:
 
 
 def choose_instances(
-    instances: list[Instance], *, produce: ProduceKind | None = None
+    instances: list[Instance],
+    *,
+    produce: ProduceKind | None = None,
+    prefer_facing_root_deg: float | None = None,
 ) -> InstanceChoice | None:
     """Choose the body and root to fit (step 2 of the module docstring).
+
+    The paper takes the highest-confidence body and the root that intersects it. Two preferences
+    come first here, both about how well the root can be measured: a body cut by the image border
+    has a cut root and a biased sphere, and a root seen at a grazing angle gives few, foreshortened
+    points (the root-normal error grows with the view angle). The second is on when
+    ``prefer_facing_root_deg`` is given: a root whose image centroid lies within
+    ``sin(prefer_facing_root_deg)`` body radii (``sqrt(area / pi)``) of the body's centroid faces
+    the camera within about that angle.
 
     Args:
         instances: segmenter output (masks of one size).
         produce: keep only bodies of this type (``None``: any type).
+        prefer_facing_root_deg: prefer roots facing the camera within about this angle, degrees
+            (``None``: the order is whole bodies first, then score, as in the paper).
 
     Returns:
         ``None`` when no body qualifies; otherwise the choice, whose ``root`` is ``None`` when no
@@ -254,35 +269,74 @@ def choose_instances(
     bodies = [i for i in instances if i.cls == "body" and (produce is None or i.produce == produce)]
     if not bodies:
         return None
-    keys = {id(b): (not _touches_border(b.mask), b.score, b.area_px) for b in bodies}
-    bodies.sort(key=lambda b: keys[id(b)], reverse=True)
+    whole = {id(b): not _touches_border(b.mask) for b in bodies}
+    bodies.sort(key=lambda b: (whole[id(b)], b.score, b.area_px), reverse=True)
     roots = [(r, _box(r.mask)) for r in instances if r.cls == "root"]
     roots = [(r, b) for r, b in roots if b is not None]
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ROOT_TOUCH_PX + 1, 2 * ROOT_TOUCH_PX + 1))
-    h, w = bodies[0].mask.shape
+    facing_offset = None if prefer_facing_root_deg is None else math.sin(math.radians(prefer_facing_root_deg))
+    # Bodies in (whole, score) order: the first whose root faces the camera wins within its
+    # whole/cut tier; otherwise the first with any root (the paper's choice) does.
+    fallback: InstanceChoice | None = None
     for body in bodies:
         if not roots:
             break
-        bb = _box(body.mask)
-        if bb is None:
+        if fallback is not None and whole[id(fallback.body)] and not whole[id(body)]:
+            break  # a whole body's root beats every cut body
+        choice = _root_of(body, roots)
+        if choice is None:
             continue
-        # The body grown by ROOT_TOUCH_PX, in its box (widened by that much).
-        y0, x0 = max(bb[0] - ROOT_TOUCH_PX, 0), max(bb[2] - ROOT_TOUCH_PX, 0)
-        y1, x1 = min(bb[1] + ROOT_TOUCH_PX, h), min(bb[3] + ROOT_TOUCH_PX, w)
-        grown = cv2.dilate(body.mask[y0:y1, x0:x1].view(np.uint8), kernel).view(bool)
-        best: tuple[int, float] = (0, -1.0)
-        chosen: Instance | None = None
-        for root, rb in roots:
-            ya, yb, xa, xb = max(y0, rb[0]), min(y1, rb[1]), max(x0, rb[2]), min(x1, rb[3])
-            if ya >= yb or xa >= xb:
-                continue
-            near = grown[ya - y0 : yb - y0, xa - x0 : xb - x0]
-            overlap = int(np.count_nonzero(root.mask[ya:yb, xa:xb] & near))
-            if overlap > 0 and (overlap, root.score) > best:
-                best, chosen = (overlap, root.score), root
-        if chosen is not None:
-            return InstanceChoice(body=body, root=chosen, overlap_px=best[0])
-    return InstanceChoice(body=bodies[0], root=None, overlap_px=0)
+        if facing_offset is None or _root_offset(choice) <= facing_offset:
+            return choice
+        if fallback is None:
+            fallback = choice
+    return fallback or InstanceChoice(body=bodies[0], root=None, overlap_px=0)
+
+
+_TOUCH_KERNEL: Final = cv2.getStructuringElement(
+    cv2.MORPH_ELLIPSE, (2 * ROOT_TOUCH_PX + 1, 2 * ROOT_TOUCH_PX + 1)
+)
+
+
+def _root_of(
+    body: Instance, roots: list[tuple[Instance, tuple[int, int, int, int]]]
+) -> InstanceChoice | None:
+    """The root instance of largest overlap (ties: higher score) with ``body`` grown by
+    ``ROOT_TOUCH_PX``, or ``None`` when no root touches it. ``roots`` carry their boxes."""
+    bb = _box(body.mask)
+    if bb is None:
+        return None
+    h, w = body.mask.shape
+    # The body grown by ROOT_TOUCH_PX, in its box (widened by that much).
+    y0, x0 = max(bb[0] - ROOT_TOUCH_PX, 0), max(bb[2] - ROOT_TOUCH_PX, 0)
+    y1, x1 = min(bb[1] + ROOT_TOUCH_PX, h), min(bb[3] + ROOT_TOUCH_PX, w)
+    grown = cv2.dilate(body.mask[y0:y1, x0:x1].view(np.uint8), _TOUCH_KERNEL).view(bool)
+    best: tuple[int, float] = (0, -1.0)
+    chosen: Instance | None = None
+    for root, rb in roots:
+        ya, yb, xa, xb = max(y0, rb[0]), min(y1, rb[1]), max(x0, rb[2]), min(x1, rb[3])
+        if ya >= yb or xa >= xb:
+            continue
+        near = grown[ya - y0 : yb - y0, xa - x0 : xb - x0]
+        overlap = int(np.count_nonzero(root.mask[ya:yb, xa:xb] & near))
+        if overlap > 0 and (overlap, root.score) > best:
+            best, chosen = (overlap, root.score), root
+    return None if chosen is None else InstanceChoice(body=body, root=chosen, overlap_px=best[0])
+
+
+def _root_offset(choice: InstanceChoice) -> float:
+    """Image distance from the body's centroid to its root's, in body radii ``sqrt(area / pi)``."""
+    assert choice.root is not None
+    xb, yb, area = _centroid(choice.body.mask)
+    xr, yr, _ = _centroid(choice.root.mask)
+    return math.hypot(xr - xb, yr - yb) / math.sqrt(area / math.pi)
+
+
+def _centroid(mask: NDArray[np.bool_]) -> tuple[float, float, float]:
+    """``(x, y, area)`` of a non-empty mask's pixels (image pixels), from its moments in its box."""
+    box = _box(mask)
+    assert box is not None
+    m = cv2.moments(mask[box[0] : box[1], box[2] : box[3]].view(np.uint8), binaryImage=True)
+    return box[2] + m["m10"] / m["m00"], box[0] + m["m01"] / m["m00"], m["m00"]
 
 
 def _box(mask: NDArray[np.bool_]) -> tuple[int, int, int, int] | None:
@@ -399,7 +453,7 @@ def perceive(
             "total": (t_end - t0) * 1e3,
         }
 
-    choice = choose_instances(instances, produce=produce)
+    choice = choose_instances(instances, produce=produce, prefer_facing_root_deg=cfg.prefer_facing_root_deg)
     if choice is None:
         what = f"no {produce} found" if produce else "no produce found"
         return PerceptionResult(
