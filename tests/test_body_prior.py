@@ -103,3 +103,12 @@ def test_trimmed_sphere_fit_ignores_points_behind_the_silhouette() -> None:
     assert np.linalg.norm(clean.center_base - centre) < 0.0003
     with pytest.raises(BodyFitError):
         fit_body_trimmed(pts[:5])
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 10, 11, 600, 601])
+def test_median_helper_is_numpys_median(n: int) -> None:
+    from rog_cell.cell.perception import body_prior
+
+    rng = np.random.default_rng(n)
+    for x in (rng.normal(size=n), rng.integers(0, 3, size=n).astype(np.float64)):  # ties too
+        assert body_prior._median(x) == float(np.median(x))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -20,6 +21,7 @@ from rog_cell.cell.perception.geometry import (
 )
 from rog_cell.cell.perception.pipeline import (
     MaskSegmenter,
+    _touches_border,
     choose_instances,
     fit_confidence,
     perceive,
@@ -431,6 +433,37 @@ class TestInstanceChoice:
         paper = perceive(frame, _Fixed(insts), cfg=PerceptionConfig(prefer_facing_root_deg=None))
         assert chosen.root_mask is not None and np.array_equal(chosen.root_mask, face_r)
         assert paper.root_mask is not None and np.array_equal(paper.root_mask, graze_r)
+
+    def test_segmenter_boxes_give_the_same_choice(self) -> None:
+        """Boxes from the segmenter (loose ones too) change nothing but the work done."""
+        graze_b, graze_r = self._disk_masks(60, 60, 30, 22)
+        face_b, face_r = self._disk_masks(200, 140, 30, 5)
+        cut_b, cut_r = self._disk_masks(K.width - 20, 140, 30, 3)
+        plain = [
+            Instance("body", graze_b, 0.95, "tomato"),
+            Instance("root", graze_r, 0.9),
+            Instance("body", face_b, 0.7, "tomato"),
+            Instance("root", face_r, 0.8),
+            Instance("body", cut_b, 0.99, "tomato"),
+            Instance("root", cut_r, 0.9),
+        ]
+
+        def loose(mask: np.ndarray) -> tuple[int, int, int, int]:
+            ys, xs = np.nonzero(mask)
+            h, w = mask.shape
+            return max(ys.min() - 7, 0), min(ys.max() + 9, h), max(xs.min() - 3, 0), min(xs.max() + 5, w)
+
+        boxed = [replace(i, box=loose(i.mask)) for i in plain]
+        assert [i.area_px for i in boxed] == [i.area_px for i in plain]
+        for deg in (None, 20.0):
+            a = choose_instances(plain, prefer_facing_root_deg=deg)
+            b = choose_instances(boxed, prefer_facing_root_deg=deg)
+            assert a is not None and b is not None and a.root is not None and b.root is not None
+            assert a.body.mask is b.body.mask and a.root.mask is b.root.mask
+            assert a.overlap_px == b.overlap_px
+        cut_box = replace(plain[4], box=loose(cut_b))
+        assert _touches_border(cut_b) and _touches_border(cut_b, cut_box.box)
+        assert not _touches_border(graze_b, loose(graze_b))
 
     def test_no_root_anywhere(self) -> None:
         a, _, b, _ = self._masks()

@@ -243,6 +243,20 @@ class TestShippedWeights:
         assert report.root_iou >= 0.85, report
         assert report.kind_accuracy >= 0.9, report
 
+    def test_instance_boxes_hold_their_masks(self) -> None:
+        """The boxes ``decode`` attaches (the pipeline trusts them) hold every mask pixel."""
+        torch.set_num_threads(2)
+        seg = make_segmenter(SegmenterConfig())
+        frame = render_scene(heldout_seeds(1, start=520)[0], kind="mixed", count=6)
+        instances = seg.segment(frame.rgb, frame.depth_m)
+        assert len(instances) >= 6
+        for inst in instances:
+            assert inst.box is not None
+            y0, y1, x0, x1 = inst.box
+            assert 0 <= y0 < y1 <= frame.depth.shape[0] and 0 <= x0 < x1 <= frame.depth.shape[1]
+            assert np.count_nonzero(inst.mask[y0:y1, x0:x1]) == np.count_nonzero(inst.mask) > 0
+            assert inst.area_px == np.count_nonzero(inst.mask)
+
 
 class TestPrecision:
     def test_auto_follows_the_cpu_flags(self, tmp_path: Path) -> None:

@@ -64,7 +64,7 @@ def fit_body(points: ArrayLike) -> BodyEstimate:
     P = _finite_rows(P)
     if P.shape[0] < 10:
         raise BodyFitError(f"body fit needs at least 10 points, got {P.shape[0]}")
-    return _sphere(P)[0]
+    return _estimate(*_sphere(P))
 
 
 def fit_body_trimmed(
@@ -87,20 +87,30 @@ def fit_body_trimmed(
     if P.shape[0] < 10:
         raise BodyFitError(f"body fit needs at least 10 points, got {P.shape[0]}")
     least = max(10, P.shape[0] // 2)
-    body, dist = _sphere(P)
+    center, radius, dist = _sphere(P)
     for _ in range(rounds):
-        resid = dist - body.radius_m
-        mad = float(np.median(np.abs(resid - np.median(resid))))
+        resid = dist - radius
+        mad = _median(np.abs(resid - _median(resid)))
         keep = np.abs(resid) <= sigmas * 1.4826 * mad + 1e-6
         n_keep = int(np.count_nonzero(keep))
         if n_keep == P.shape[0] or n_keep < least:
             break
         P = P[keep]
-        previous = body
-        body, dist = _sphere(P)
-        if float(np.linalg.norm(body.center_base - previous.center_base)) < settled_m:
+        previous = center
+        center, radius, dist = _sphere(P)
+        if float(np.linalg.norm(center - previous)) < settled_m:
             break
-    return body
+    return _estimate(center, radius, dist)
+
+
+def _median(x: NDArray[np.float64]) -> float:
+    """``np.median`` of a finite 1-D array (the same value), without its generic overhead."""
+    n = x.shape[0]
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return float((part[k - 1] + part[k]) / 2.0)
 
 
 def _finite_rows(P: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -109,9 +119,9 @@ def _finite_rows(P: NDArray[np.float64]) -> NDArray[np.float64]:
     return P if finite.all() else P[finite[:, 0] & finite[:, 1] & finite[:, 2]]
 
 
-def _sphere(P: NDArray[np.float64]) -> tuple[BodyEstimate, NDArray[np.float64]]:
-    """The algebraic sphere fit of finite points ``P`` (N ≥ 10) and each point's distance from
-    its centre.
+def _sphere(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
+    """The algebraic sphere fit of finite points ``P`` (N ≥ 10): centre (3,), radius and each
+    point's distance from the centre (N,).
 
     With centred points ``q`` the normal equations of ``|q|² = 2 q·x + k`` split: ``x`` solves
     ``(qᵀq) x = ½ qᵀ|q|²`` (3×3) and ``k`` is the mean of ``|q|²`` (not needed: the radius is the
@@ -131,8 +141,13 @@ def _sphere(P: NDArray[np.float64]) -> tuple[BodyEstimate, NDArray[np.float64]]:
     radius = float(dist.mean())
     if not np.isfinite(radius) or radius <= 0.0 or radius > 1.0:
         raise BodyFitError("body points are degenerate (no sphere fits them)")
+    return center, radius, dist
+
+
+def _estimate(center: NDArray[np.float64], radius: float, dist: NDArray[np.float64]) -> BodyEstimate:
+    """The :class:`BodyEstimate` of a fit: its rms is that of the distances about the radius."""
     rms = float(np.sqrt(np.mean((dist - radius) ** 2)))
-    return BodyEstimate(center_base=center, radius_m=radius, rms_m=rms), dist
+    return BodyEstimate(center_base=center, radius_m=radius, rms_m=rms)
 
 
 def surface_area_weights(

@@ -152,8 +152,11 @@ def make_input(
     w, h = size
     depth = depth_m.astype(np.float32, copy=False)
     ok = depth > 0
-    ok &= depth < MAX_DEPTH_M  # NaN and infinities fail one of the two
-    depth_valid = np.where(ok, depth, np.float32(0.0))
+    if depth.size and float(depth.min()) >= 0.0 and float(depth.max()) < MAX_DEPTH_M:
+        depth_valid = depth  # the usual frame: invalid pixels are already 0
+    else:  # negative, far, infinite or NaN pixels (NaN fails the tests above) become invalid too
+        ok &= depth < MAX_DEPTH_M
+        depth_valid = np.where(ok, depth, np.float32(0.0))
     valid = ok.view(np.uint8).astype(np.float32)
     if (rgb.shape[1], rgb.shape[0]) != (w, h):
         rgb_s = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
@@ -334,7 +337,8 @@ def decode(
         mask = np.zeros((H, W), bool)
         mask[crop] = mask_c
         produce: ProduceKind = "onion" if onion_sum[k] * 2 > inside[k] else "tomato"
-        out.append(Instance(cls="body", mask=mask, score=score, produce=produce))
+        box = (Y0, Y1, X0, X1)
+        out.append(Instance(cls="body", mask=mask, score=score, produce=produce, box=box))
         root_c = _largest_component((root_f[local] > 0.0) & mask_c)
         if root_c is None:
             continue
@@ -346,7 +350,7 @@ def decode(
         if root_score >= score_threshold:
             root = np.zeros((H, W), bool)
             root[crop] = root_c
-            out.append(Instance(cls="root", mask=root, score=root_score, produce=produce))
+            out.append(Instance(cls="root", mask=root, score=root_score, produce=produce, box=box))
     return out
 
 

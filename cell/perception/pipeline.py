@@ -269,49 +269,51 @@ def choose_instances(
     bodies = [i for i in instances if i.cls == "body" and (produce is None or i.produce == produce)]
     if not bodies:
         return None
-    whole = {id(b): not _touches_border(b.mask) for b in bodies}
+    whole = {id(b): not _touches_border(b.mask, b.box) for b in bodies}
     bodies.sort(key=lambda b: (whole[id(b)], b.score, b.area_px), reverse=True)
-    roots = [(r, _box(r.mask)) for r in instances if r.cls == "root"]
-    roots = [(r, b) for r, b in roots if b is not None]
+    roots = [(r, _instance_box(r)) for r in instances if r.cls == "root"]
+    boxed_roots = [(r, box) for r, box in roots if box is not None]
     facing_offset = None if prefer_facing_root_deg is None else math.sin(math.radians(prefer_facing_root_deg))
     # Bodies in (whole, score) order: the first whose root faces the camera wins within its
     # whole/cut tier; otherwise the first with any root (the paper's choice) does.
     fallback: InstanceChoice | None = None
     for body in bodies:
-        if not roots:
+        if not boxed_roots:
             break
         if fallback is not None and whole[id(fallback.body)] and not whole[id(body)]:
             break  # a whole body's root beats every cut body
-        choice = _root_of(body, roots)
-        if choice is None:
+        body_box = _instance_box(body)
+        if body_box is None:
             continue
-        if facing_offset is None or _root_offset(choice) <= facing_offset:
+        found = _root_of(body, body_box, boxed_roots)
+        if found is None:
+            continue
+        choice, root_box = found
+        if facing_offset is None or _root_offset(choice, body_box, root_box) <= facing_offset:
             return choice
         if fallback is None:
             fallback = choice
     return fallback or InstanceChoice(body=bodies[0], root=None, overlap_px=0)
 
 
+Box = tuple[int, int, int, int]
+"""Half-open pixel box ``(y0, y1, x0, x1)`` of a mask."""
+
 _TOUCH_KERNEL: Final = cv2.getStructuringElement(
     cv2.MORPH_ELLIPSE, (2 * ROOT_TOUCH_PX + 1, 2 * ROOT_TOUCH_PX + 1)
 )
 
 
-def _root_of(
-    body: Instance, roots: list[tuple[Instance, tuple[int, int, int, int]]]
-) -> InstanceChoice | None:
-    """The root instance of largest overlap (ties: higher score) with ``body`` grown by
-    ``ROOT_TOUCH_PX``, or ``None`` when no root touches it. ``roots`` carry their boxes."""
-    bb = _box(body.mask)
-    if bb is None:
-        return None
+def _root_of(body: Instance, bb: Box, roots: list[tuple[Instance, Box]]) -> tuple[InstanceChoice, Box] | None:
+    """The root instance of largest overlap (ties: higher score) with ``body`` (box ``bb``) grown
+    by ``ROOT_TOUCH_PX``, with its box, or ``None`` when no root touches it."""
     h, w = body.mask.shape
     # The body grown by ROOT_TOUCH_PX, in its box (widened by that much).
     y0, x0 = max(bb[0] - ROOT_TOUCH_PX, 0), max(bb[2] - ROOT_TOUCH_PX, 0)
     y1, x1 = min(bb[1] + ROOT_TOUCH_PX, h), min(bb[3] + ROOT_TOUCH_PX, w)
     grown = cv2.dilate(body.mask[y0:y1, x0:x1].view(np.uint8), _TOUCH_KERNEL).view(bool)
     best: tuple[int, float] = (0, -1.0)
-    chosen: Instance | None = None
+    chosen: tuple[Instance, Box] | None = None
     for root, rb in roots:
         ya, yb, xa, xb = max(y0, rb[0]), min(y1, rb[1]), max(x0, rb[2]), min(x1, rb[3])
         if ya >= yb or xa >= xb:
@@ -319,27 +321,36 @@ def _root_of(
         near = grown[ya - y0 : yb - y0, xa - x0 : xb - x0]
         overlap = int(np.count_nonzero(root.mask[ya:yb, xa:xb] & near))
         if overlap > 0 and (overlap, root.score) > best:
-            best, chosen = (overlap, root.score), root
-    return None if chosen is None else InstanceChoice(body=body, root=chosen, overlap_px=best[0])
+            best, chosen = (overlap, root.score), (root, rb)
+    if chosen is None:
+        return None
+    return InstanceChoice(body=body, root=chosen[0], overlap_px=best[0]), chosen[1]
 
 
-def _root_offset(choice: InstanceChoice) -> float:
+def _root_offset(choice: InstanceChoice, body_box: Box, root_box: Box) -> float:
     """Image distance from the body's centroid to its root's, in body radii ``sqrt(area / pi)``."""
     assert choice.root is not None
-    xb, yb, area = _centroid(choice.body.mask)
-    xr, yr, _ = _centroid(choice.root.mask)
+    xb, yb, area = _centroid(choice.body.mask, body_box)
+    xr, yr, _ = _centroid(choice.root.mask, root_box)
     return math.hypot(xr - xb, yr - yb) / math.sqrt(area / math.pi)
 
 
-def _centroid(mask: NDArray[np.bool_]) -> tuple[float, float, float]:
-    """``(x, y, area)`` of a non-empty mask's pixels (image pixels), from its moments in its box."""
-    box = _box(mask)
-    assert box is not None
+def _centroid(mask: NDArray[np.bool_], box: Box) -> tuple[float, float, float]:
+    """``(x, y, area)`` of a non-empty mask's pixels (image pixels), from its moments in ``box``."""
     m = cv2.moments(mask[box[0] : box[1], box[2] : box[3]].view(np.uint8), binaryImage=True)
     return box[2] + m["m10"] / m["m00"], box[0] + m["m01"] / m["m00"], m["m00"]
 
 
-def _box(mask: NDArray[np.bool_]) -> tuple[int, int, int, int] | None:
+def _instance_box(inst: Instance) -> Box | None:
+    """A box holding the instance's mask: the segmenter's, or the tight one (``None`` for an empty
+    mask)."""
+    if inst.box is None:
+        return _box(inst.mask)
+    y0, y1, x0, x1 = inst.box
+    return inst.box if inst.mask[y0:y1, x0:x1].any() else None
+
+
+def _box(mask: NDArray[np.bool_]) -> Box | None:
     """Half-open box ``(y0, y1, x0, x1)`` of a mask's pixels, or ``None`` for an empty mask."""
     rows = np.flatnonzero(mask.any(axis=1))
     if rows.size == 0:
@@ -348,8 +359,12 @@ def _box(mask: NDArray[np.bool_]) -> tuple[int, int, int, int] | None:
     return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
-def _touches_border(mask: NDArray[np.bool_]) -> bool:
-    """Whether the mask reaches the outermost pixel rows or columns (the produce is cut off)."""
+def _touches_border(mask: NDArray[np.bool_], box: Box | None = None) -> bool:
+    """Whether the mask reaches the outermost pixel rows or columns (the produce is cut off);
+    a ``box`` holding the mask that stays off the border answers without reading the mask."""
+    h, w = mask.shape
+    if box is not None and box[0] > 0 and box[1] < h and box[2] > 0 and box[3] < w:
+        return False
     return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
 
 

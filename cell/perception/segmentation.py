@@ -38,16 +38,25 @@ class Instance:
         score: confidence in [0, 1].
         produce: the produce type of a body (``None`` when the backend cannot tell, and for roots
             unless the backend classifies them).
+        box: a half-open pixel box ``(y0, y1, x0, x1)`` that holds every pixel of ``mask`` (not
+            necessarily the tightest), when the backend knows one; ``None``: unknown. It saves
+            the pipeline scanning full-frame masks, and it is trusted: a box that misses pixels
+            makes the pipeline miss them.
     """
 
     cls: InstanceClass
     mask: NDArray[np.bool_]
     score: float
     produce: ProduceKind | None = None
+    box: tuple[int, int, int, int] | None = None
 
     @property
     def area_px(self) -> int:
-        return int(np.count_nonzero(self.mask))
+        """Pixels in the mask (counted in ``box`` when there is one)."""
+        if self.box is None:
+            return int(np.count_nonzero(self.mask))
+        y0, y1, x0, x1 = self.box
+        return int(np.count_nonzero(self.mask[y0:y1, x0:x1]))
 
 
 @runtime_checkable

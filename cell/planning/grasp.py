@@ -364,7 +364,7 @@ def check_grasp(
         y_axis = R[:, 1]
         half_slab = fingers.width_m / 2.0 + _NEIGHBOUR_MARGIN_M + 1e-9
         slab = np.abs(obstacles @ y_axis - float(p @ y_axis)) <= half_slab
-        near = obstacles[slab] - p
+        near = np.compress(slab, obstacles, axis=0) - p  # = obstacles[slab], faster for rows
         boxes = (
             _finger_boxes(T, opening, fingers, back_m=planning.approach_distance_m)
             if near.shape[0] > 3
