@@ -114,6 +114,8 @@ class CellController:
         self.reason: str | None = None
         self.counters = Counters()
         self.records: list[PickRecord] = []
+        self._faulted_pick: tuple[Job, PickRecord] | None = None
+        """The attempt a fault cut short, until :meth:`_fault` has stopped the robot and kept it."""
         self.current_job_id: str | None = None
         self.last_plan: Any = None
         self.last_perception: Any = None
@@ -338,6 +340,12 @@ class CellController:
         if code is not None:
             reason += f" (code {code})"
         self.events.publish("fault", {"reason": reason, "code": code})
+        faulted, self._faulted_pick = self._faulted_pick, None
+        if faulted is not None:  # the pick the fault cut short (the robot is stopped by now)
+            job, record = faulted
+            record.reason = reason
+            with contextlib.suppress(JobNotFound):
+                self._account(job, record)
         if self.current_job_id is not None:
             with contextlib.suppress(JobNotFound):
                 job = self.jobs.get(self.current_job_id)
@@ -420,6 +428,14 @@ class CellController:
                 if record.phases and record.phases[-1].end_s is None:
                     record.phases[-1].end_s = self.ctx.clock()
                 self._account(job, record)
+                raise
+            except Exception as exc:
+                # A device fault or an internal error: _execute stops the robot first, then
+                # _fault keeps this cut-short attempt with the fault as its reason.
+                record.outcome, record.reason = PickOutcome.INTERRUPTED, f"fault: {exc}"
+                if record.phases and record.phases[-1].end_s is None:
+                    record.phases[-1].end_s = self.ctx.clock()
+                self._faulted_pick = (job, record)
                 raise
             finally:
                 self.last_perception = runner.perception

@@ -128,6 +128,10 @@ def test_driver_fault_ends_in_aborted_with_the_reason_and_clear_reset_recover() 
         assert cell.jobs.get(job.id).status is JobStatus.FAILED
         fault_events = [e for e in cell.events.since(0) if e.kind == "fault"]
         assert fault_events and fault_events[-1].data["code"] == 1001
+        # The cut-short attempt is kept, with the fault as its reason and its open phase closed.
+        record = ctl.records[-1]
+        assert record.job_id == job.id and record.outcome is PickOutcome.INTERRUPTED
+        assert "protective stop" in record.reason and record.phases[-1].end_s is not None
         # Reset is refused until Clear; Clear → Stopped, Reset → Idle; the arm never moved.
         q = cell.robot.state().q.copy()
         with pytest.raises(CommandRefused):
