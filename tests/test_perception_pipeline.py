@@ -388,15 +388,20 @@ class TestInstanceChoice:
         root = (xx - cx - root_dx) ** 2 + (yy - cy) ** 2 <= 25
         return body, root
 
-    def test_a_root_facing_the_camera_before_a_higher_score(self) -> None:
+    def _grazing_and_facing(self) -> list[Instance]:
+        """A top-scoring body whose root is seen at a grazing angle and one whose root faces us."""
         graze_b, graze_r = self._disk_masks(60, 60, 30, 22)  # root near the silhouette: ~47° off
         face_b, face_r = self._disk_masks(200, 140, 30, 5)  # near the centre: ~10° off
-        insts = [
+        return [
             Instance("body", graze_b, 0.95, "tomato"),
             Instance("root", graze_r, 0.9),
             Instance("body", face_b, 0.7, "tomato"),
             Instance("root", face_r, 0.8),
         ]
+
+    def test_a_root_facing_the_camera_before_a_higher_score(self) -> None:
+        insts = self._grazing_and_facing()
+        graze_b, face_b, face_r = insts[0].mask, insts[2].mask, insts[3].mask
         choice = choose_instances(insts, prefer_facing_root_deg=20.0)
         assert choice is not None and choice.body.mask is face_b and choice.root is not None
         assert choice.root.mask is face_r
@@ -419,14 +424,8 @@ class TestInstanceChoice:
         assert choice is not None and choice.body.mask is graze_b
 
     def test_the_config_turns_the_facing_preference_on(self) -> None:
-        graze_b, graze_r = self._disk_masks(60, 60, 30, 22)
-        face_b, face_r = self._disk_masks(200, 140, 30, 5)
-        insts = [
-            Instance("body", graze_b, 0.95, "tomato"),
-            Instance("root", graze_r, 0.9),
-            Instance("body", face_b, 0.7, "tomato"),
-            Instance("root", face_r, 0.8),
-        ]
+        insts = self._grazing_and_facing()
+        graze_r, face_r = insts[1].mask, insts[3].mask
         depth = np.full((K.height, K.width), 3000, np.uint16)  # flat, 0.3 m: every root fits
         frame = RgbdFrame(np.zeros((K.height, K.width, 3), np.uint8), depth, 1e-4, K)
         chosen = perceive(frame, _Fixed(insts), cfg=PerceptionConfig())
@@ -436,17 +435,13 @@ class TestInstanceChoice:
 
     def test_segmenter_boxes_give_the_same_choice(self) -> None:
         """Boxes from the segmenter (loose ones too) change nothing but the work done."""
-        graze_b, graze_r = self._disk_masks(60, 60, 30, 22)
-        face_b, face_r = self._disk_masks(200, 140, 30, 5)
         cut_b, cut_r = self._disk_masks(K.width - 20, 140, 30, 3)
         plain = [
-            Instance("body", graze_b, 0.95, "tomato"),
-            Instance("root", graze_r, 0.9),
-            Instance("body", face_b, 0.7, "tomato"),
-            Instance("root", face_r, 0.8),
+            *self._grazing_and_facing(),
             Instance("body", cut_b, 0.99, "tomato"),
             Instance("root", cut_r, 0.9),
         ]
+        graze_b = plain[0].mask
 
         def loose(mask: np.ndarray) -> tuple[int, int, int, int]:
             ys, xs = np.nonzero(mask)

@@ -60,11 +60,7 @@ def fit_body(points: ArrayLike) -> BodyEstimate:
     Raises:
         BodyFitError: fewer than 10 finite points, or a degenerate (planar) set.
     """
-    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    P = _finite_rows(P)
-    if P.shape[0] < 10:
-        raise BodyFitError(f"body fit needs at least 10 points, got {P.shape[0]}")
-    return _estimate(*_sphere(P))
+    return _estimate(*_sphere(_body_points(points)))
 
 
 def fit_body_trimmed(
@@ -82,10 +78,7 @@ def fit_body_trimmed(
     Raises:
         BodyFitError: fewer than 10 finite points, or a degenerate (planar) set.
     """
-    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    P = _finite_rows(P)
-    if P.shape[0] < 10:
-        raise BodyFitError(f"body fit needs at least 10 points, got {P.shape[0]}")
+    P = _body_points(points)
     least = max(10, P.shape[0] // 2)
     center, radius, dist = _sphere(P)
     for _ in range(rounds):
@@ -113,10 +106,19 @@ def _median(x: NDArray[np.float64]) -> float:
     return float((part[k - 1] + part[k]) / 2.0)
 
 
-def _finite_rows(P: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The rows of ``P`` (N, 3) with no NaN or infinity (``P`` itself when all are finite)."""
+def _body_points(points: ArrayLike) -> NDArray[np.float64]:
+    """The finite points as (N, 3) float64 (``points`` itself when all are finite).
+
+    Raises:
+        BodyFitError: fewer than 10 finite points.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     finite = np.isfinite(P)
-    return P if finite.all() else P[finite[:, 0] & finite[:, 1] & finite[:, 2]]
+    if not finite.all():
+        P = P[finite[:, 0] & finite[:, 1] & finite[:, 2]]
+    if P.shape[0] < 10:
+        raise BodyFitError(f"body fit needs at least 10 points, got {P.shape[0]}")
+    return P
 
 
 def _sphere(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
