@@ -179,7 +179,11 @@ async def _run(
                 record = telling[0]
                 summary.failures[_failure_key(record)] += 1
             else:
-                summary.failures["no_record"] += 1
+                # The job ended before a pick began (e.g. a fault on the way to the observation
+                # pose): say how, from the job and the cell state.
+                ended = cell.jobs.get(job.id)
+                why = ended.reason or f"{ended.status.value}, cell {ctl.state.value}: {ctl.reason}"
+                summary.failures[f"no_record:{why}"] += 1
             if record is not None:
                 plan_ms = record.perception.get("plan_ms")
                 if plan_ms is not None:
