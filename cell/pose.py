@@ -28,6 +28,7 @@ __all__ = [
     "PoseError",
     "ORTHONORMAL_TOL",
     "validate_rotation",
+    "check_rotation_rows",
     "validate_transform",
     "make_transform",
     "invert_transform",
@@ -69,7 +70,7 @@ def _as_array(value: ArrayLike, shape: tuple[int, ...], what: str) -> NDArray[np
     return arr
 
 
-def _rotation_defects(rows: list[list[float]]) -> tuple[float, float]:
+def _rotation_defects(rows: Sequence[Sequence[float]]) -> tuple[float, float]:
     """``(max |R^T R - I|, det R)`` of a 3x3 rotation given as rows of Python floats."""
     (xx, yx, zx), (xy, yy, zy), (xz, yz, zz) = (r[:3] for r in rows[:3])
     err = max(
@@ -84,7 +85,11 @@ def _rotation_defects(rows: list[list[float]]) -> tuple[float, float]:
     return err, det
 
 
-def _check_rotation_rows(rows: list[list[float]], what: str) -> None:
+def check_rotation_rows(rows: Sequence[Sequence[float]], what: str) -> None:
+    """Raise :class:`PoseError` unless the 3x3 part of ``rows`` (Python floats) is a proper rotation.
+
+    The scalar form of :func:`validate_rotation`'s test, for checks that run per pose.
+    """
     err, det = _rotation_defects(rows)
     if err > ORTHONORMAL_TOL:
         raise PoseError(f"{what}: not orthonormal (max |R^T R - I| = {err:.3g})")
@@ -99,7 +104,7 @@ def validate_rotation(R: ArrayLike, *, what: str = "rotation") -> NDArray[np.flo
     (``det R = +1``).
     """
     arr = _as_array(R, (3, 3), what)
-    _check_rotation_rows(arr.tolist(), what)
+    check_rotation_rows(arr.tolist(), what)
     return arr
 
 
@@ -116,7 +121,7 @@ def validate_transform(T: ArrayLike, *, what: str = "transform") -> NDArray[np.f
         and abs(last[3] - 1.0) <= 1e-9 + 1e-5
     ):
         raise PoseError(f"{what}: last row must be [0, 0, 0, 1], got {last}")
-    _check_rotation_rows(rows, f"{what} rotation")
+    check_rotation_rows(rows, f"{what} rotation")
     return arr
 
 

@@ -47,7 +47,7 @@ from typing import Final, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..pose import ORTHONORMAL_TOL, PoseError
+from ..pose import PoseError, check_rotation_rows
 from ._model import Fr5Model, JointVectorError
 
 __all__ = [
@@ -172,22 +172,7 @@ def _pose_rows(T: ArrayLike, what: str) -> list[list[float]]:
         raise PoseError(f"{what}: contains NaN or infinity")
     if abs(r3[0]) > 1e-9 or abs(r3[1]) > 1e-9 or abs(r3[2]) > 1e-9 or abs(r3[3] - 1.0) > 1e-9:
         raise PoseError(f"{what}: last row must be [0, 0, 0, 1], got {r3}")
-    xx, yx, zx = r0[0], r0[1], r0[2]
-    xy, yy, zy = r1[0], r1[1], r1[2]
-    xz, yz, zz = r2[0], r2[1], r2[2]
-    err = max(
-        abs(xx * xx + xy * xy + xz * xz - 1.0),
-        abs(yx * yx + yy * yy + yz * yz - 1.0),
-        abs(zx * zx + zy * zy + zz * zz - 1.0),
-        abs(xx * yx + xy * yy + xz * yz),
-        abs(xx * zx + xy * zy + xz * zz),
-        abs(yx * zx + yy * zy + yz * zz),
-    )
-    if err > ORTHONORMAL_TOL:
-        raise PoseError(f"{what} rotation: not orthonormal (max |R^T R - I| = {err:.3g})")
-    det = xx * (yy * zz - yz * zy) - yx * (xy * zz - xz * zy) + zx * (xy * yz - xz * yy)
-    if abs(det - 1.0) > ORTHONORMAL_TOL:
-        raise PoseError(f"{what} rotation: not a proper rotation (det = {det:.6g}, expected +1)")
+    check_rotation_rows(rows, f"{what} rotation")
     return rows
 
 
