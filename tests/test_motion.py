@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 import pinocchio as pin
@@ -303,6 +304,7 @@ class TestNoWaypoints:
                 return self._otg.calculate(inp, trajectory)
 
         monkeypatch.setattr(ruckig_planner, "Ruckig", Recording)
+        monkeypatch.setattr(ruckig_planner, "_GENERATORS", threading.local())  # no cached generator
         plan_joint_path(TestChainedSegments.WAYPOINTS, limits, blend="pass_through")
         plan_joint_motion(HOME, HOME + 0.3, limits)
         assert constructions and all(c == ((6,), {}) for c in constructions)
@@ -410,6 +412,30 @@ class TestExactExtrema:
                 max_jerk=90.0,
                 position_upper=np.array([0.19]),
             )
+
+    def test_cheap_bound_proves_only_what_the_exact_extrema_confirm(self) -> None:
+        """The per-phase bound that spares the exact extrema never passes a range the trajectory
+        leaves, and it does prove ordinary ranges (else it would spare nothing)."""
+        rng = np.random.default_rng(11)
+        proven = 0
+        for n in range(60):
+            start = BoundaryState(
+                rng.uniform(-1, 1, 3), rng.uniform(-3, 3, 3) * (n % 2), rng.uniform(-10, 10, 3) * (n % 3 == 1)
+            )
+            target = BoundaryState(rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3) * (n % 4 == 0))
+            seg = calculate(start, target, max_velocity=3.2, max_acceleration=12.0, max_jerk=90.0)
+            tr = seg._trajectory
+            lo, hi = seg.position_min, seg.position_max
+            wide = ruckig_planner._inside_by_bound(tr, (lo - 2.0).tolist(), (hi + 2.0).tolist())
+            proven += wide
+            for d in range(3):  # a range just inside one extremum must not be "proven"
+                tight_lo = (lo - 2.0).tolist()
+                tight_lo[d] = float(lo[d]) + 1e-6
+                assert not ruckig_planner._inside_by_bound(tr, tight_lo, (hi + 2.0).tolist())
+                tight_hi = (hi + 2.0).tolist()
+                tight_hi[d] = float(hi[d]) - 1e-6
+                assert not ruckig_planner._inside_by_bound(tr, (lo - 2.0).tolist(), tight_hi)
+        assert proven >= 40
 
 
 # --------------------------------------------------------------------------------------------

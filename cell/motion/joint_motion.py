@@ -115,10 +115,20 @@ def _as_waypoints(waypoints: ArrayLike) -> NDArray[np.float64]:
 
 
 def _rest_durations(waypoints: NDArray[np.float64], limits: JointLimits) -> NDArray[np.float64]:
-    """Synchronised rest-to-rest duration of each segment between consecutive waypoints, s."""
+    """Synchronised rest-to-rest duration of each segment between consecutive waypoints, s.
+
+    Only the durations are used, so the position range is not checked here (a rest-to-rest
+    segment between in-range waypoints stays between them).
+    """
     return np.array(
         [
-            _segment(BoundaryState(a), BoundaryState(b), limits).duration
+            calculate(
+                BoundaryState(a),
+                BoundaryState(b),
+                max_velocity=limits.velocity,
+                max_acceleration=limits.acceleration,
+                max_jerk=limits.jerk,
+            ).duration
             for a, b in zip(waypoints[:-1], waypoints[1:], strict=True)
         ]
     )

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -240,10 +241,12 @@ def _inside_by_bound(trajectory: Trajectory, lower: list[float], upper: list[flo
     """Whether a cheap bound proves every DoF stays inside ``[lower, upper]`` (same unit).
 
     In a constant-jerk phase of length ``T`` starting at ``(p, v, a)`` with jerk ``j``,
-    ``|x(τ) - p| <= T (|v| + T (|a|/2 + T |j|/6))``. When every phase's interval lies inside the
-    range, so do the exact extrema (computed with round-off far below
-    :data:`POSITION_LIMIT_TOL`), and the exact check would pass. ``False`` means "not proven"
-    (a brake pre-phase, no motion, or an interval reaching a limit): then the exact extrema decide.
+    ``x(τ) - p = vτ + aτ²/2 + jτ³/6`` and each term moves monotonically from 0 to its value at
+    ``T``, so ``x(τ) - p`` lies between the sum of the terms' negative ends and the sum of their
+    positive ends. When every phase's interval lies inside the range, so do the exact extrema
+    (computed with round-off far below :data:`POSITION_LIMIT_TOL`), and the exact check would
+    pass. ``False`` means "not proven" (a brake pre-phase, no motion, or an interval reaching a
+    limit): then the exact extrema decide.
     """
     for d, profile in enumerate(trajectory.profiles[0]):
         if profile.brake.duration > 0.0:
@@ -254,8 +257,12 @@ def _inside_by_bound(trajectory: Trajectory, lower: list[float], upper: list[flo
             if dur <= 0.0:
                 continue
             moved = True
-            reach = dur * (abs(v) + dur * (abs(a) / 2.0 + dur * abs(j) / 6.0))
-            if p - reach < lo or p + reach > hi:
+            tv = v * dur
+            ta = a * dur * dur / 2.0
+            tj = j * dur * dur * dur / 6.0
+            down = (tv if tv < 0.0 else 0.0) + (ta if ta < 0.0 else 0.0) + (tj if tj < 0.0 else 0.0)
+            up = (tv if tv > 0.0 else 0.0) + (ta if ta > 0.0 else 0.0) + (tj if tj > 0.0 else 0.0)
+            if p + down < lo or p + up > hi:
                 return False
         if not moved:
             return False
@@ -276,12 +283,31 @@ def _check_no_waypoints(inp: InputParameter) -> None:
         raise MotionInputError("intermediate waypoints are not supported (ruckig would use a cloud service)")
 
 
-def _limit_vector(value: ArrayLike, what: str, n: int) -> NDArray[np.float64]:
-    arr = np.asarray(value, dtype=np.float64)
-    arr = as_joint_vector(arr if arr.shape == (n,) else np.broadcast_to(arr, (n,)), what, size=n)
-    if (arr <= 0.0).any():
-        raise MotionInputError(f"{what}: every limit must be > 0, got {arr.tolist()}")
-    return arr
+def _limit_list(value: ArrayLike, what: str, n: int) -> list[float]:
+    """``value`` (an (n,) vector or a scalar for every DoF) as n floats, each finite and > 0."""
+    if type(value) is np.ndarray and value.shape == (n,) and value.dtype == np.float64:
+        values: list[float] = value.tolist()
+    else:
+        arr = np.asarray(value, dtype=np.float64)
+        values = as_joint_vector(arr if arr.shape == (n,) else np.broadcast_to(arr, (n,)), what, size=n).tolist()
+    if not all(0.0 < x < math.inf for x in values):  # NaN fails both comparisons
+        raise MotionInputError(f"{what}: every limit must be finite and > 0, got {values}")
+    return values
+
+
+_GENERATORS = threading.local()
+
+
+def _generator(dofs: int) -> Ruckig:
+    """This thread's offline generator for ``dofs`` DoFs (made once: offline calculations keep no
+    state between calls)."""
+    cache: dict[int, Ruckig] | None = getattr(_GENERATORS, "by_dofs", None)
+    if cache is None:
+        cache = _GENERATORS.by_dofs = {}
+    otg = cache.get(dofs)
+    if otg is None:
+        otg = cache[dofs] = _new_generator(dofs)
+    return otg
 
 
 _BOUNDARY_NUDGE = 0.99
@@ -321,11 +347,11 @@ def calculate(
     n = start.dofs
     if target.dofs != n:
         raise MotionInputError(f"start has {n} DoFs but target has {target.dofs}")
-    v_max = _limit_vector(max_velocity, "max velocity", n)
-    a_max = _limit_vector(max_acceleration, "max acceleration", n)
-    j_max = _limit_vector(max_jerk, "max jerk", n)
+    v_max = _limit_list(max_velocity, "max velocity", n)
+    a_max = _limit_list(max_acceleration, "max acceleration", n)
+    j_max = _limit_list(max_jerk, "max jerk", n)
 
-    otg = _new_generator(n)
+    otg = _generator(n)
     inp = InputParameter(n)
     inp.current_position = start.position.tolist()
     inp.current_velocity = start.velocity.tolist()
@@ -333,9 +359,9 @@ def calculate(
     inp.target_position = target.position.tolist()
     inp.target_velocity = target.velocity.tolist()
     inp.target_acceleration = target.acceleration.tolist()
-    inp.max_velocity = v_max.tolist()
-    inp.max_acceleration = a_max.tolist()
-    inp.max_jerk = j_max.tolist()
+    inp.max_velocity = v_max
+    inp.max_acceleration = a_max
+    inp.max_jerk = j_max
     if minimum_duration is not None:
         if not np.isfinite(minimum_duration) or minimum_duration < 0.0:
             raise MotionInputError(f"minimum duration must be finite and >= 0, got {minimum_duration}")
@@ -354,7 +380,7 @@ def calculate(
         # boundary (e.g. a DoF whose distance just reaches its acceleration limit, or joints that
         # made a deg↔rad round trip). Moving the jerk limits 1 % off the boundary solves them;
         # time-scaling all limits would not (it keeps the boundary).
-        inp.max_jerk = (j_max * _BOUNDARY_NUDGE).tolist()
+        inp.max_jerk = [x * _BOUNDARY_NUDGE for x in j_max]
         try:
             result = otg.calculate(inp, trajectory)
         except RuckigError:
@@ -380,21 +406,19 @@ def _check_position_extrema(
     does not already prove both limits are kept.
     """
     n = segment.dofs
-    if position_lower is not None and position_upper is not None:
-        lower_v = as_joint_vector(position_lower, "position lower limit", size=n)
-        upper_v = as_joint_vector(position_upper, "position upper limit", size=n)
-        if _inside_by_bound(segment._trajectory, lower_v.tolist(), upper_v.tolist()):
+    lower = None if position_lower is None else as_joint_vector(position_lower, "position lower limit", size=n)
+    upper = None if position_upper is None else as_joint_vector(position_upper, "position upper limit", size=n)
+    if lower is not None and upper is not None:
+        if _inside_by_bound(segment._trajectory, lower.tolist(), upper.tolist()):
             return
-    if position_lower is not None:
-        lower = as_joint_vector(position_lower, "position lower limit", size=n)
+    if lower is not None:
         below = np.flatnonzero(segment.position_min < lower - POSITION_LIMIT_TOL)
         if below.size:
             i = int(below[0])
             raise PositionLimitError(
                 i, float(segment.position_min[i]), float(lower[i]), float(segment.time_of_min[i])
             )
-    if position_upper is not None:
-        upper = as_joint_vector(position_upper, "position upper limit", size=n)
+    if upper is not None:
         above = np.flatnonzero(segment.position_max > upper + POSITION_LIMIT_TOL)
         if above.size:
             i = int(above[0])
