@@ -89,9 +89,9 @@ def fit_body_trimmed(
         if n_keep == P.shape[0] or n_keep < least:
             break
         P = P[keep]
-        previous = center
+        previous = center.tolist()
         center, radius, dist = _sphere(P)
-        if float(np.linalg.norm(center - previous)) < settled_m:
+        if math.dist(center.tolist(), previous) < settled_m:
             break
     return _estimate(center, radius, dist)
 
@@ -126,21 +126,37 @@ def _sphere(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, NDArray
     point's distance from the centre (N,).
 
     With centred points ``q`` the normal equations of ``|q|² = 2 q·x + k`` split: ``x`` solves
-    ``(qᵀq) x = ½ qᵀ|q|²`` (3×3) and ``k`` is the mean of ``|q|²`` (not needed: the radius is the
-    mean distance from the centre). (Nearly) coplanar points make ``qᵀq`` singular or give an
-    absurd radius; both are refused.
+    ``(qᵀq) x = ½ qᵀ|q|²`` (3×3, solved in closed form: the matrix is symmetric) and ``k`` is the
+    mean of ``|q|²`` (not needed: the radius is the mean distance from the centre). (Nearly)
+    coplanar points make ``qᵀq`` singular or give an absurd radius; both are refused.
     """
-    mean = P.mean(axis=0)
+    n = P.shape[0]
+    mean = (np.ones(n) @ P) / n  # a BLAS dot: numpy's axis-0 sum of (N, 3) is several times slower
     Q = P - mean
     b = np.einsum("ij,ij->i", Q, Q)
-    try:
-        x = np.linalg.solve(Q.T @ Q, 0.5 * (Q.T @ b))
-    except np.linalg.LinAlgError:
-        raise BodyFitError("body points are degenerate (no sphere fits them)") from None
-    center = mean + x
+    (m00, m01, m02), (_, m11, m12), (_, _, m22) = (Q.T @ Q).tolist()
+    r0, r1, r2 = (Q.T @ b).tolist()
+    # The adjugate of the symmetric matrix, and its determinant.
+    a00 = m11 * m22 - m12 * m12
+    a01 = m02 * m12 - m01 * m22
+    a02 = m01 * m12 - m02 * m11
+    det = m00 * a00 + m01 * a01 + m02 * a02
+    if not 0.0 < det < math.inf:
+        raise BodyFitError("body points are degenerate (no sphere fits them)")
+    a11 = m00 * m22 - m02 * m02
+    a12 = m01 * m02 - m00 * m12
+    a22 = m00 * m11 - m01 * m01
+    half = 0.5 / det
+    center = mean + np.array(
+        [
+            (a00 * r0 + a01 * r1 + a02 * r2) * half,
+            (a01 * r0 + a11 * r1 + a12 * r2) * half,
+            (a02 * r0 + a12 * r1 + a22 * r2) * half,
+        ]
+    )
     d = P - center
     dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-    radius = float(dist.mean())
+    radius = float(dist.sum()) / n
     if not np.isfinite(radius) or radius <= 0.0 or radius > 1.0:
         raise BodyFitError("body points are degenerate (no sphere fits them)")
     return center, radius, dist
@@ -148,7 +164,8 @@ def _sphere(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, NDArray
 
 def _estimate(center: NDArray[np.float64], radius: float, dist: NDArray[np.float64]) -> BodyEstimate:
     """The :class:`BodyEstimate` of a fit: its rms is that of the distances about the radius."""
-    rms = float(np.sqrt(np.mean((dist - radius) ** 2)))
+    r = dist - radius
+    rms = math.sqrt(float(np.dot(r, r)) / r.shape[0])
     return BodyEstimate(center_base=center, radius_m=radius, rms_m=rms)
 
 
