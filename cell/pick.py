@@ -25,6 +25,7 @@ from .config import CellConfig
 from .devices import Camera, Gripper, Robot, Trajectory
 from .kinematics import Fr5Model, fk_flange
 from .motion import plan_joint_motion
+from .perception.body_prior import exact_median as _median
 from .perception.geometry import backproject_pixels, transform_points
 from .perception.pipeline import PerceptionResult, perceive
 from .perception.segmentation import Instance, Segmenter
@@ -216,7 +217,7 @@ class PickRunner:
         body_base = transform_points(T_base_ca, body_ca)
         obstacles = np.zeros((0, 3))
         if result.body_mask is not None:
-            obstacles = self._neighbour_points(result.body_mask, frame, T_base_ca)
+            obstacles = self._neighbour_points(result.body_mask, frame, T_base_ca, result.body_box)
         return PickTarget(
             produce=result.produce,
             c_base=result.centroid_base,
@@ -227,30 +228,37 @@ class PickRunner:
         )
 
     def _neighbour_points(
-        self, body_mask: NDArray[np.bool_], frame: RgbdFrame, T_base_ca: NDArray[np.float64]
+        self,
+        body_mask: NDArray[np.bool_],
+        frame: RgbdFrame,
+        T_base_ca: NDArray[np.float64],
+        box: tuple[int, int, int, int] | None = None,
     ) -> NDArray[np.float64]:
         """Points (``base``, m) of everything above the table near the body but not on it.
 
         Neighbours matter only near the grasp: the search covers a window around the body's box
         that spans the finger volume and the approach (``_OBSTACLE_WINDOW_M`` at the body's
         depth), sampled every ``_OBSTACLE_STRIDE`` pixels along rows and columns, off the body
-        dilated by 3 px. Only that window of the frame is read.
+        dilated by 3 px. Only that window of the frame is read (and ``box``, a half-open pixel box
+        ``(y0, y1, x0, x1)`` holding the body's pixels, spares scanning the whole mask for it).
         """
-        rows = np.flatnonzero(body_mask.any(axis=1))
+        h, w = body_mask.shape
+        by0, by1, bx0, bx1 = (0, h, 0, w) if box is None else box
+        inner = body_mask[by0:by1, bx0:bx1]
+        rows = np.flatnonzero(inner.any(axis=1))
         if rows.size == 0:
             return np.zeros((0, 3))
-        cols = np.flatnonzero(body_mask.any(axis=0))
-        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        cols = np.flatnonzero(inner[rows[0] : rows[-1] + 1].any(axis=0))
+        r0, r1, c0, c1 = by0 + int(rows[0]), by0 + int(rows[-1]) + 1, bx0 + int(cols[0]), bx0 + int(cols[-1]) + 1
         scale = frame.depth_scale_m
         box_depth = frame.depth[r0:r1, c0:c1][body_mask[r0:r1, c0:c1]]
         box_depth = box_depth[box_depth > 0]
-        z = float(np.median(box_depth)) * scale if box_depth.size else 0.3
+        z = _median(box_depth) * scale if box_depth.size else 0.3
         margin = int(frame.intrinsics.fx * _OBSTACLE_WINDOW_M / max(z, 0.05))
-        h, w = body_mask.shape
         y0, y1 = max(r0 - margin, 0), min(r1 + margin, h)
         x0, x1 = max(c0 - margin, 0), min(c1 + margin, w)
         s = _OBSTACLE_STRIDE
-        off_body = ~_dilate(body_mask[y0:y1, x0:x1], 3)[::s, ::s]
+        off_body = _dilate(body_mask[y0:y1, x0:x1], 3)[::s, ::s] == 0
         z_m = frame.depth[y0:y1:s, x0:x1:s].astype(np.float64) * scale
         # Height above base of each sample: z_base = (r₂·ray)·z + t_z, with the ray (u−cx)/fx,
         # (v−cy)/fy, 1 separable in u and v; most of the window is table and drops out here.
@@ -262,8 +270,9 @@ class PickRunner:
         cfg = self.ctx.config.perception
         keep = off_body & (z_m >= cfg.depth_min_m) & (z_m <= cfg.depth_max_m)
         keep &= ray_z * z_m + T_base_ca[2, 3] > min_z
-        iv, iu = np.nonzero(keep)
-        pts = backproject_pixels(u[iu], v[iv], z_m[iv, iu], K)
+        idx = np.flatnonzero(keep)  # row-major, as np.nonzero
+        iv, iu = np.divmod(idx, keep.shape[1])
+        pts = backproject_pixels(u[iu], v[iv], z_m.ravel()[idx], K)
         return transform_points(T_base_ca, pts)
 
     # -- the cycle -----------------------------------------------------------------------------
@@ -421,8 +430,9 @@ def _mask_centre(mask: NDArray[np.bool_]) -> NDArray[np.float64]:
     return np.array([float(us[k]), float(vs[k])])
 
 
-def _dilate(mask: NDArray[np.bool_], px: int) -> NDArray[np.bool_]:
+def _dilate(mask: NDArray[np.bool_], px: int) -> NDArray[np.uint8]:
+    """The mask dilated by a square of ``2 px + 1`` pixels, as 0/1 ``uint8``."""
     import cv2
 
     kernel = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
-    return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
+    return cv2.dilate(mask.view(np.uint8), kernel)

@@ -110,5 +110,6 @@ def test_median_helper_is_numpys_median(n: int) -> None:
     from rog_cell.cell.perception import body_prior
 
     rng = np.random.default_rng(n)
-    for x in (rng.normal(size=n), rng.integers(0, 3, size=n).astype(np.float64)):  # ties too
-        assert body_prior._median(x) == float(np.median(x))
+    depth = rng.integers(30000, 65535, size=n).astype(np.uint16)  # the sum of two overflows uint16
+    for x in (rng.normal(size=n), rng.integers(0, 3, size=n).astype(np.float64), depth):  # ties too
+        assert body_prior.exact_median(x) == float(np.median(x))

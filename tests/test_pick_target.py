@@ -65,5 +65,10 @@ def test_neighbour_points_are_the_window_points_above_the_table(seed: int) -> No
     assert got.shape == expected.shape and got.shape[0] > 100  # five touching tomatoes: neighbours
     # The reference goes through float32 metres (``frame.depth_m``): equal within a micrometre.
     np.testing.assert_allclose(np.sort(got, axis=0), np.sort(expected, axis=0), atol=1e-6)
+    # A segmenter's box (any box holding the body) gives the same points without the full scan.
+    vs, us = np.nonzero(result.body_mask)
+    loose = (max(int(vs.min()) - 7, 0), int(vs.max()) + 9, max(int(us.min()) - 4, 0), int(us.max()) + 12)
+    boxed = runner._neighbour_points(result.body_mask, frame, T_base_ca, loose)
+    np.testing.assert_array_equal(boxed, got)
     assert target.body_points_base.shape[0] <= pick_module._MAX_BODY_POINTS
     np.testing.assert_allclose(target.c_base, result.centroid_base)

@@ -31,6 +31,7 @@ __all__ = [
     "BodyFitError",
     "fit_body",
     "fit_body_trimmed",
+    "exact_median",
     "surface_area_weights",
     "plane_normal_variance",
     "fuse_root_normal",
@@ -83,7 +84,7 @@ def fit_body_trimmed(
     center, radius, dist = _sphere(P)
     for _ in range(rounds):
         resid = dist - radius
-        mad = _median(np.abs(resid - _median(resid)))
+        mad = exact_median(np.abs(resid - exact_median(resid)))
         keep = np.abs(resid) <= sigmas * 1.4826 * mad + 1e-6
         n_keep = int(np.count_nonzero(keep))
         if n_keep == P.shape[0] or n_keep < least:
@@ -96,14 +97,15 @@ def fit_body_trimmed(
     return _estimate(center, radius, dist)
 
 
-def _median(x: NDArray[np.float64]) -> float:
-    """``np.median`` of a finite 1-D array (the same value), without its generic overhead."""
+def exact_median(x: NDArray[np.generic]) -> float:
+    """``np.median`` of a non-empty 1-D array without NaN (the same value), without its generic
+    overhead. Integer arrays (depth images) give the float median, as numpy does."""
     n = x.shape[0]
     k = n // 2
     if n % 2:
         return float(np.partition(x, k)[k])
     part = np.partition(x, (k - 1, k))
-    return float((part[k - 1] + part[k]) / 2.0)
+    return (float(part[k - 1]) + float(part[k])) / 2.0
 
 
 def _body_points(points: ArrayLike) -> NDArray[np.float64]:

@@ -125,6 +125,8 @@ class PerceptionResult:
         body_points_ca: (M, 3) subsampled body points with valid depth, ``ca``.
         body_centroid_ca: (3,) robust body centroid ``b`` in ``ca``.
         body_mask: (H, W) bool mask of the chosen body.
+        body_box: a half-open pixel box ``(y0, y1, x0, x1)`` holding every pixel of ``body_mask``
+            (not necessarily the tightest), when the segmenter gave one.
         root_mask: (H, W) bool mask of its root.
         T_base_ca: the camera pose used for the ``_base`` values.
     """
@@ -151,6 +153,7 @@ class PerceptionResult:
     body_points_ca: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
     body_centroid_ca: NDArray[np.float64] | None = field(default=None, repr=False)
     body_mask: NDArray[np.bool_] | None = field(default=None, repr=False)
+    body_box: tuple[int, int, int, int] | None = field(default=None, repr=False)
     root_mask: NDArray[np.bool_] | None = field(default=None, repr=False)
     T_base_ca: NDArray[np.float64] | None = field(default=None, repr=False)
 
@@ -484,6 +487,7 @@ def perceive(
         "produce": body.produce,
         "score": body.score,
         "body_mask": body.mask,
+        "body_box": body.box,
         "T_base_ca": T,
     }
     if choice.root is None:
