@@ -249,7 +249,12 @@ class PickRunner:
         if rows.size == 0:
             return np.zeros((0, 3))
         cols = np.flatnonzero(inner[rows[0] : rows[-1] + 1].any(axis=0))
-        r0, r1, c0, c1 = by0 + int(rows[0]), by0 + int(rows[-1]) + 1, bx0 + int(cols[0]), bx0 + int(cols[-1]) + 1
+        r0, r1, c0, c1 = (
+            by0 + int(rows[0]),
+            by0 + int(rows[-1]) + 1,
+            bx0 + int(cols[0]),
+            bx0 + int(cols[-1]) + 1,
+        )
         scale = frame.depth_scale_m
         box_depth = frame.depth[r0:r1, c0:c1][body_mask[r0:r1, c0:c1]]
         box_depth = box_depth[box_depth > 0]

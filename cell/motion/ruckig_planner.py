@@ -289,7 +289,9 @@ def _limit_list(value: ArrayLike, what: str, n: int) -> list[float]:
         values: list[float] = value.tolist()
     else:
         arr = np.asarray(value, dtype=np.float64)
-        values = as_joint_vector(arr if arr.shape == (n,) else np.broadcast_to(arr, (n,)), what, size=n).tolist()
+        values = as_joint_vector(
+            arr if arr.shape == (n,) else np.broadcast_to(arr, (n,)), what, size=n
+        ).tolist()
     if not all(0.0 < x < math.inf for x in values):  # NaN fails both comparisons
         raise MotionInputError(f"{what}: every limit must be finite and > 0, got {values}")
     return values
@@ -406,8 +408,12 @@ def _check_position_extrema(
     does not already prove both limits are kept.
     """
     n = segment.dofs
-    lower = None if position_lower is None else as_joint_vector(position_lower, "position lower limit", size=n)
-    upper = None if position_upper is None else as_joint_vector(position_upper, "position upper limit", size=n)
+    lower = (
+        None if position_lower is None else as_joint_vector(position_lower, "position lower limit", size=n)
+    )
+    upper = (
+        None if position_upper is None else as_joint_vector(position_upper, "position upper limit", size=n)
+    )
     if lower is not None and upper is not None:
         if _inside_by_bound(segment._trajectory, lower.tolist(), upper.tolist()):
             return
