@@ -12,7 +12,8 @@ controller tool 0), ``g`` = gripper TCP; joints are (6,) radians.
   :func:`fk_flange_pin` (Pinocchio), :func:`fk_tcp`; Jacobian: :func:`jacobian_flange`.
 * Closed-form IK: :func:`ik_all` (every branch, (k, 6)), :func:`ik_nearest` (the in-limit solution
   nearest the current joints, an :class:`IkResult`), and their ``_tcp`` variants;
-  :func:`ik_branches` + :func:`ik_nearest_of` solve a pose once for several reference joints.
+  :func:`ik_branches` + :func:`ik_nearest_of` solve a pose once for several reference joints;
+  :func:`ik_on_branch` solves one branch alone.
 * Iterative IK: :func:`clik` (Pinocchio damped least squares, a :class:`ClikResult`).
 
 This package does not plan motions (see :mod:`rog_cell.cell.motion`) or check collisions.
@@ -43,6 +44,7 @@ from ._ik import (
     ik_nearest,
     ik_nearest_of,
     ik_nearest_tcp,
+    ik_on_branch,
     joint_distance,
 )
 from ._model import (
@@ -88,6 +90,7 @@ __all__ = [
     "ik_nearest",
     "ik_nearest_of",
     "ik_nearest_tcp",
+    "ik_on_branch",
     "jacobian_flange",
     "joint_distance",
     "load_fr5_model",

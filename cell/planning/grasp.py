@@ -75,11 +75,6 @@ class GraspCheck:
     detail: str = ""
 
 
-def _skew(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The cross-product matrix ``[a]×`` of a 3-vector."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-
-
 _EYE4 = np.eye(4)
 
 
@@ -221,10 +216,17 @@ def _side_rotation(
 ) -> NDArray[np.float64]:
     """Side grasp orientation in ``base``: approach ``d0`` (⟂ ``n``) rolled about ``n``, closing
     axis ⟂ both (``flip`` = −1 swaps the fingers)."""
-    K = _skew(n / np.linalg.norm(n))
-    a = math.radians(roll_deg)
-    z0, z1, z2 = ((np.eye(3) + math.sin(a) * K + (1.0 - math.cos(a)) * (K @ K)) @ d0).tolist()
     n0, n1, n2 = n.tolist()
+    norm = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    k0, k1, k2 = n0 / norm, n1 / norm, n2 / norm
+    d_0, d_1, d_2 = d0.tolist()
+    # Rodrigues, in scalars: z = d0 cos a + (k × d0) sin a + k (k · d0)(1 − cos a).
+    a = math.radians(roll_deg)
+    c, s = math.cos(a), math.sin(a)
+    kd = (k0 * d_0 + k1 * d_1 + k2 * d_2) * (1.0 - c)
+    z0 = d_0 * c + (k1 * d_2 - k2 * d_1) * s + k0 * kd
+    z1 = d_1 * c + (k2 * d_0 - k0 * d_2) * s + k1 * kd
+    z2 = d_2 * c + (k0 * d_1 - k1 * d_0) * s + k2 * kd
     x = (z1 * n2 - z2 * n1, z2 * n0 - z0 * n2, z0 * n1 - z1 * n0)  # z × n
     return frame_from_z((z0, z1, z2), (flip * x[0], flip * x[1], flip * x[2]))
 

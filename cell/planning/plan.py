@@ -31,7 +31,16 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..config import CellConfig, HolderConfig, ProduceProfile
 from ..devices import Trajectory
-from ..kinematics import Fr5Model, IkBranches, IkResult, fk_flange, ik_branches, ik_nearest, ik_nearest_of
+from ..kinematics import (
+    Fr5Model,
+    IkBranches,
+    IkResult,
+    fk_flange,
+    ik_branches,
+    ik_nearest,
+    ik_nearest_of,
+    ik_on_branch,
+)
 from ..motion import (
     CartesianLimits,
     JointLimits,
@@ -496,36 +505,45 @@ class Planner:
         # yaw far from the taught orientation costs a little extra), then take the first whose
         # wp3 and wp5 are reachable too, preferring one whose descent wp4 → wp5 stays on one IK
         # branch (so it can be a straight line).
-        v_max = self.joint_limits.velocity
+        v_max = self.joint_limits.velocity.tolist()
+        q1 = wp1.q.tolist()
         branch1 = cache.nearest(wp1.T_base_co, q_start).branch  # cached: wp1 was just solved
-        ranked: list[tuple[float, float, NDArray[np.float64], Waypoint]] = []
+        R_g_co = self.model.T_g_co[:3, :3]
+        p4 = p_g_star + np.array([0.0, 0.0, planning.place_approach_height_m])
+        t_g_co = self.model.T_g_co[:3, 3]
+        ranked: list[tuple[float, float, NDArray[np.float64], NDArray[np.float64]]] = []
         last_reject: _Reject | None = None
         for yaw, R_place in placement_rotations(R_taught_g, n_g, planning.place_yaws_deg):
+            # Ranking only: the branch wp1 is on first (a reorientation that changes branch is
+            # slow anyway); the plan's own wp4 below is the nearest solution of every branch.
+            T_co4 = np.empty((4, 4))
+            T_co4[:3, :3] = R_place @ R_g_co
+            T_co4[:3, 3] = R_place @ t_g_co + p4
+            T_co4[3] = (0.0, 0.0, 0.0, 1.0)
+            q4 = ik_on_branch(self.model, T_co4, branch1) if branch1 >= 0 else None
+            if q4 is None:
+                ik4 = ik_nearest(self.model, T_co4, wp1.q, branch=branch1)
+                if not ik4.ok or ik4.q is None:
+                    last_reject = _Reject("ik", str(ik4.reason), f"wp4: {ik4.message}")
+                    continue
+                q4 = ik4.q
+            travel = max(abs(a - b) / v for a, b, v in zip(q4.tolist(), q1, v_max, strict=True))
+            ranked.append((travel + _YAW_COST_S_PER_RAD * math.radians(abs(yaw)), yaw, R_place, q4))
+        ranked.sort(key=lambda item: item[0])
+        place: tuple[float, Waypoint, Waypoint, Waypoint] | None = None
+        for _, yaw, R_place, _ in ranked:
             T_g5 = np.eye(4)
             T_g5[:3, :3] = R_place
             T_g5[:3, 3] = p_g_star
             T_g4 = _shifted(T_g5, [0.0, 0.0, planning.place_approach_height_m])
-            # Ranking only: the branch wp1 is on first (a reorientation that changes branch is
-            # slow anyway); the plan's own wp4 below is the nearest solution of every branch.
-            T_co4 = T_g4 @ self.model.T_g_co
-            ik4 = ik_nearest(self.model, T_co4, wp1.q, branch=branch1)
-            if not ik4.ok or ik4.q is None:
-                last_reject = _Reject("ik", str(ik4.reason), f"wp4: {ik4.message}")
-                continue
-            wp4 = Waypoint("wp4", T_g4, T_co4, ik4.q)
-            cost = float(np.max(np.abs(wp4.q - wp1.q) / v_max)) + _YAW_COST_S_PER_RAD * math.radians(abs(yaw))
-            ranked.append((cost, yaw, T_g5, wp4))
-        ranked.sort(key=lambda item: item[0])
-        place: tuple[float, Waypoint, Waypoint, Waypoint] | None = None
-        for _, yaw, T_g5, wp4_guess in ranked:
             # Equation 3: the connector pose from the placement orientation (kept from wp3 on).
-            T_co5 = connector_pose(p_g_star, T_g5[:3, :3], self.model.T_co_g)
-            mid = 0.5 * (wp1.T_base_g[:3, 3] + wp4_guess.T_base_g[:3, 3])
+            T_co5 = connector_pose(p_g_star, R_place, self.model.T_co_g)
+            mid = 0.5 * (wp1.T_base_g[:3, 3] + T_g4[:3, 3])
             T_g3 = T_g5.copy()
             T_g3[:3, 3] = [mid[0], mid[1], planning.table.height_m + planning.transfer_height_m]
             try:
                 wp3 = self._ik("wp3", T_g3, wp1.q, cache)
-                wp4 = self._ik("wp4", wp4_guess.T_base_g, wp3.q, cache)
+                wp4 = self._ik("wp4", T_g4, wp3.q, cache)
                 wp5 = Waypoint("wp5", T_g5, T_co5, self._ik("wp5", T_g5, wp4.q, cache).q)
             except _Reject as rej:
                 last_reject = rej
