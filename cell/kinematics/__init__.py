@@ -13,7 +13,7 @@ controller tool 0), ``g`` = gripper TCP; joints are (6,) radians.
 * Closed-form IK: :func:`ik_all` (every branch, (k, 6)), :func:`ik_nearest` (the in-limit solution
   nearest the current joints, an :class:`IkResult`), and their ``_tcp`` variants;
   :func:`ik_branches` + :func:`ik_nearest_of` solve a pose once for several reference joints;
-  :func:`ik_on_branch` solves one branch alone.
+  :func:`ik_on_branch` solves one branch alone; :func:`ik_branch_of` tells the branch of joints.
 * Iterative IK: :func:`clik` (Pinocchio damped least squares, a :class:`ClikResult`).
 
 This package does not plan motions (see :mod:`rog_cell.cell.motion`) or check collisions.
@@ -40,6 +40,7 @@ from ._ik import (
     IkResult,
     ik_all,
     ik_all_tcp,
+    ik_branch_of,
     ik_branches,
     ik_nearest,
     ik_nearest_of,
@@ -86,6 +87,7 @@ __all__ = [
     "fk_tcp",
     "ik_all",
     "ik_all_tcp",
+    "ik_branch_of",
     "ik_branches",
     "ik_nearest",
     "ik_nearest_of",

@@ -60,6 +60,7 @@ __all__ = [
     "IkBranches",
     "ik_all",
     "ik_all_tcp",
+    "ik_branch_of",
     "ik_branches",
     "ik_nearest",
     "ik_nearest_of",
@@ -536,6 +537,28 @@ class IkBranches:
     shoulder_offset_m: float | None
     hinted: bool
     variants: list[Sequence[Sequence[float]]]
+
+
+def ik_branch_of(model: Fr5Model, q: ArrayLike) -> int | None:
+    """The analytic branch index (``4 i1 + 2 i5 + i3``) that joints ``q`` (6,) rad lie on, or
+    ``None`` within 1e-6 of a branch boundary (a shoulder, wrist or elbow singularity).
+
+    The same index :func:`ik_nearest` reports for the flange pose of ``q`` solved from ``q``:
+    the shoulder solution is told by the side of the j1 axis the wrist centre is on in the arm
+    plane (``X = a2 c2 + a3 c23 + d5 s234``: ``i1 = 0`` for ``X < 0``), the wrist and the elbow by
+    the signs of ``sin q5`` and ``sin q3`` (``0`` for positive).
+
+    Raises:
+        JointVectorError: ``q`` is not a finite (6,) vector.
+    """
+    _, q2, q3, q4, q5, _ = _joint_list(q, "q")
+    dh = model.dh
+    x = dh.a[1] * math.cos(q2) + dh.a[2] * math.cos(q2 + q3) + dh.d[4] * math.sin(q2 + q3 + q4)
+    s5 = math.sin(q5)
+    s3 = math.sin(q3)
+    if abs(x) < 1e-6 or abs(s5) < 1e-6 or abs(s3) < 1e-6:
+        return None
+    return 4 * (0 if x < 0.0 else 1) + 2 * (0 if s5 > 0.0 else 1) + (0 if s3 > 0.0 else 1)
 
 
 def ik_on_branch(model: Fr5Model, T_base_co: ArrayLike, branch: int) -> NDArray[np.float64] | None:

@@ -87,6 +87,12 @@ class LineKinematics(Protocol):
         ...
 
 
+# Optional, found by attribute: ``fk_batch(q (N, 6)) -> (N, 4, 4)`` (vectorised FK for the
+# per-sample checks), ``ik_nearest(..., branch=b)`` (try the previous sample's branch first) and
+# ``branch_of(q) -> int | None`` (the branch the start joints are on, so the first knot, the start
+# pose itself, solves one branch instead of all).
+
+
 @dataclass(frozen=True)
 class LineOptions:
     """Thresholds of the straight-segment checks.
@@ -379,6 +385,10 @@ def _track(
     k_prev = 0
     branch_prev: int | None = None
     tracks_branch = _tracks_branch(kinematics)
+    if tracks_branch:
+        branch_of = getattr(kinematics, "branch_of", None)
+        # Knot 0 is the start pose itself: its nearest solution is q_start, on q_start's branch.
+        branch_prev = branch_of(q_start) if callable(branch_of) else None
     T_tcp_co = geometry.T_tcp_co
     for i, k in enumerate(knots.tolist()):
         tk = float(t[k])
@@ -476,17 +486,7 @@ def _track(
         j, k, value = singular
         return _singular_failure(j, value, options, float(t[k]))
 
-    T_fk = _fk_many(kinematics, q) @ geometry.T_tcp_co_inv
-    p0 = geometry.T_base_tcp_start[:3, 3]
-    direction = geometry.T_base_tcp_goal[:3, 3] - p0
-    direction = direction / geometry.length_m if geometry.length_m > 0.0 else direction
-    offset = T_fk[:, :3, 3] - p0
-    along = offset @ direction
-    off_line = offset - along[:, None] * direction
-    deviation = math.sqrt(float(np.max(np.einsum("ij,ij->i", off_line, off_line))))
-    R_err = np.einsum("nji,njk->nik", T_fk[:, :3, :3], poses[:, :3, :3])
-    cos = np.clip((np.trace(R_err, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    orientation_error = float(np.max(np.arccos(cos)))
+    deviation, orientation_error = _line_errors(kinematics, q, geometry, poses)
     if deviation > options.line_tolerance_m or orientation_error > options.orientation_tolerance_rad:
         if step > 1:
             # The spline between knots strays from the line: knots closer together (a quarter
@@ -524,6 +524,35 @@ def _tracks_branch(kinematics: LineKinematics) -> bool:
         if key is not None:
             _BRANCH_AWARE[key] = cached
     return cached
+
+
+def _line_errors(
+    kinematics: LineKinematics, q: NDArray[np.float64], geometry: _LineGeometry, poses: NDArray[np.float64]
+) -> tuple[float, float]:
+    """Largest distance (m) of the FK tool point from the line and largest angle (rad) between the
+    FK tool rotation and the commanded one ``poses[:, :3, :3]``, over the joint samples ``q``.
+
+    The tool pose is ``T_co · T_co_tcp``; its rotation error angle comes from
+    ``tr(R_tcpᵀ R_cmd) = Σ R_co ⊙ (R_cmd R_co_tcpᵀ)`` without forming the tool rotations.
+    """
+    T_co = _fk_many(kinematics, q)
+    R_co = T_co[:, :3, :3]
+    T_co_tcp = geometry.T_tcp_co_inv
+    p_tcp = R_co @ T_co_tcp[:3, 3] + T_co[:, :3, 3]
+    p0 = geometry.T_base_tcp_start[:3, 3]
+    direction = geometry.T_base_tcp_goal[:3, 3] - p0
+    direction = direction / geometry.length_m if geometry.length_m > 0.0 else direction
+    offset = p_tcp - p0
+    off_line = offset - np.outer(offset @ direction, direction)
+    deviation = math.sqrt(float(np.max(np.einsum("ij,ij->i", off_line, off_line))))
+    R_ct = T_co_tcp[:3, :3]
+    if geometry.angle_rad == 0.0:  # one commanded rotation for every sample
+        trace = np.einsum("nij,ij->n", R_co, poses[0, :3, :3] @ R_ct.T)
+    else:
+        trace = np.einsum("nij,nij->n", R_co, poses[:, :3, :3] @ R_ct.T)
+    # arccos falls as its argument grows: the largest angle is that of the smallest trace.
+    cos = min(max((float(trace.min()) - 1.0) / 2.0, -1.0), 1.0)
+    return deviation, math.acos(cos)
 
 
 def _singular(q: NDArray[np.float64], options: LineOptions) -> tuple[int, int, float] | None:

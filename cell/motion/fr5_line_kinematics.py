@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..config import MotionConfig
-from ..kinematics import Fr5Model, IkResult, fk_flange, fk_flange_closed_batch, ik_nearest
+from ..kinematics import Fr5Model, IkResult, fk_flange, fk_flange_closed_batch, ik_branch_of, ik_nearest
 from .limits import JointLimits
 
 __all__ = ["Fr5LineKinematics", "fr5_joint_limits"]
@@ -45,6 +45,10 @@ class Fr5LineKinematics:
         continuous path several times cheaper.
         """
         return ik_nearest(self.model, T_base_co, q_ref, branch=branch)
+
+    def branch_of(self, q: ArrayLike) -> int | None:
+        """The analytic IK branch joints ``q`` (6,) rad are on (``None`` next to a singularity)."""
+        return ik_branch_of(self.model, q)
 
 
 def fr5_joint_limits(
