@@ -413,6 +413,29 @@ class TestExactExtrema:
                 position_upper=np.array([0.19]),
             )
 
+    def test_reported_extrema_prove_only_what_the_exact_extrema_confirm(self) -> None:
+        """ruckig's own extrema (trusted only for monotone DoFs, with a margin) never pass a range
+        the exact extrema leave; they do prove rest-to-rest motions (the planner's usual case)."""
+        rng = np.random.default_rng(12)
+        rest_proven = 0
+        for n in range(200):
+            moving = n % 2 == 1
+            start = BoundaryState(rng.uniform(-1, 1, 6), rng.uniform(-3, 3, 6) * moving)
+            target = BoundaryState(rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6) * (n % 4 == 1))
+            seg = calculate(start, target, max_velocity=3.2, max_acceleration=12.0, max_jerk=90.0)
+            tr = seg._trajectory
+            lo, hi = seg.position_min, seg.position_max
+            for d in range(6):  # ranges that cut into one exact extremum by 1e-7 are never proven
+                tight_lo = (lo - 1.0).tolist()
+                tight_lo[d] = float(lo[d]) + 1e-7
+                assert not ruckig_planner._inside_by_reported(tr, tight_lo, (hi + 1.0).tolist())
+                tight_hi = (hi + 1.0).tolist()
+                tight_hi[d] = float(hi[d]) - 1e-7
+                assert not ruckig_planner._inside_by_reported(tr, (lo - 1.0).tolist(), tight_hi)
+            if not moving and n % 4 != 1:
+                rest_proven += ruckig_planner._inside_by_reported(tr, (lo - 1.0).tolist(), (hi + 1.0).tolist())
+        assert rest_proven >= 90
+
     def test_cheap_bound_proves_only_what_the_exact_extrema_confirm(self) -> None:
         """The per-phase bound that spares the exact extrema never passes a range the trajectory
         leaves, and it does prove ordinary ranges (else it would spare nothing)."""

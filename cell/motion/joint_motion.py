@@ -36,13 +36,13 @@ VIA_VELOCITY_FRACTION = 0.9
 
 
 def _check_in_range(q: NDArray[np.float64], limits: JointLimits, what: str) -> None:
-    bad = np.flatnonzero((q < limits.position_lower) | (q > limits.position_upper))
-    if bad.size:
-        i = int(bad[0])
-        raise MotionInputError(
-            f"{what}: joint {i + 1} at {q[i]:.4f} rad is outside "
-            f"[{limits.position_lower[i]:.4f}, {limits.position_upper[i]:.4f}] rad"
-        )
+    lower = limits.position_lower.tolist()
+    upper = limits.position_upper.tolist()
+    for i, x in enumerate(q.tolist()):
+        if not lower[i] <= x <= upper[i]:
+            raise MotionInputError(
+                f"{what}: joint {i + 1} at {x:.4f} rad is outside [{lower[i]:.4f}, {upper[i]:.4f}] rad"
+            )
 
 
 def _segment(start: BoundaryState, target: BoundaryState, limits: JointLimits) -> RuckigSegment:

@@ -101,10 +101,12 @@ class JointTrajectory:
         if any(seg.dofs != NUM_JOINTS for seg in segments):
             raise MotionInputError("every joint trajectory segment must have 6 DoFs")
         self.segments: tuple[RuckigSegment, ...] = tuple(segments)
-        durations = np.array([seg.duration for seg in self.segments])
-        self.start_times = np.concatenate([[0.0], np.cumsum(durations)[:-1]])
+        starts = [0.0]
+        for seg in self.segments[:-1]:
+            starts.append(starts[-1] + seg.duration)  # the running sum, as np.cumsum
+        self.start_times = np.array(starts)
         self.start_times.setflags(write=False)
-        self.duration = float(durations.sum())
+        self.duration = float(np.sum([seg.duration for seg in self.segments]))
         self.limits = limits
 
     @property

@@ -30,9 +30,22 @@ NUM_JOINTS = 6
 def as_joint_vector(value: ArrayLike, what: str, *, size: int = NUM_JOINTS) -> NDArray[np.float64]:
     """Return ``value`` as a finite, read-only float64 vector of shape ``(size,)``.
 
+    A vector this function already returned (read-only, owning its data) is returned as it is:
+    the motion layer never writes to these, so each is validated and copied once.
+
     Raises:
         MotionInputError: not numeric, wrong shape, or NaN/inf entries.
     """
+    if (
+        type(value) is np.ndarray
+        and value.dtype == np.float64
+        and value.shape == (size,)
+        and value.base is None
+        and not value.flags.writeable
+    ):
+        if not np.isfinite(value).all():
+            raise MotionInputError(f"{what}: contains NaN or infinity ({value.tolist()})")
+        return value
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:

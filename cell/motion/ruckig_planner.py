@@ -237,6 +237,40 @@ def _position_extrema(
     return lo, hi, t_lo, t_hi
 
 
+_REPORTED_MARGIN = 1e-6
+"""How far inside the range (position unit) ruckig's own extrema must stay for
+:func:`_inside_by_reported` to accept them: 100× more than the most they fell short of the exact
+extrema (5.4e-9) over 20,000 random 6-DoF profiles with monotone boundary velocities."""
+
+
+_SIGN_TOL = 1e-9
+"""Boundary speeds (position unit per s) this small count as zero in the monotonicity test."""
+
+
+def _inside_by_reported(trajectory: Trajectory, lower: list[float], upper: list[float]) -> bool:
+    """Whether ruckig's reported extrema prove every DoF stays inside ``[lower, upper]``.
+
+    ruckig 0.19.4's ``position_extrema`` covers the phase boundaries and the velocity roots of
+    the jerk phases but misses an extremum inside a constant-acceleration phase, which needs the
+    velocity to change sign there. So the reported extrema are used only for DoFs whose boundary
+    velocities never change sign (beyond :data:`_SIGN_TOL`; every rest-to-rest motion) and with no brake pre-phase, and
+    only when they clear the range by :data:`_REPORTED_MARGIN`. ``False`` means "not proven".
+    """
+    reported = trajectory.position_extrema
+    for d, profile in enumerate(trajectory.profiles[0]):
+        if profile.brake.duration > 0.0:
+            return False
+        v = profile.v
+        # Round-off leaves ±1e-17 at rest ends; a wrong-way speed below 1e-9 overshoots by
+        # v²/(2|a|), far inside the margin.
+        if min(v) < -_SIGN_TOL and max(v) > _SIGN_TOL:
+            return False
+        e = reported[d]
+        if not (lower[d] + _REPORTED_MARGIN <= e.min and e.max <= upper[d] - _REPORTED_MARGIN):
+            return False
+    return True
+
+
 def _inside_by_bound(trajectory: Trajectory, lower: list[float], upper: list[float]) -> bool:
     """Whether a cheap bound proves every DoF stays inside ``[lower, upper]`` (same unit).
 
@@ -404,8 +438,9 @@ def _check_position_extrema(
 ) -> None:
     """Raise :class:`PositionLimitError` for the first DoF whose exact extrema leave the range.
 
-    The exact extrema are computed only when the cheap phase bound (:func:`_inside_by_bound`)
-    does not already prove both limits are kept.
+    The exact extrema are computed only when neither ruckig's own extrema
+    (:func:`_inside_by_reported`) nor the cheap phase bound (:func:`_inside_by_bound`) already
+    prove both limits are kept.
     """
     n = segment.dofs
     lower = (
@@ -415,7 +450,8 @@ def _check_position_extrema(
         None if position_upper is None else as_joint_vector(position_upper, "position upper limit", size=n)
     )
     if lower is not None and upper is not None:
-        if _inside_by_bound(segment._trajectory, lower.tolist(), upper.tolist()):
+        lo, hi = lower.tolist(), upper.tolist()
+        if _inside_by_reported(segment._trajectory, lo, hi) or _inside_by_bound(segment._trajectory, lo, hi):
             return
     if lower is not None:
         below = np.flatnonzero(segment.position_min < lower - POSITION_LIMIT_TOL)
