@@ -433,7 +433,8 @@ class TestExactExtrema:
                 tight_hi[d] = float(hi[d]) - 1e-7
                 assert not ruckig_planner._inside_by_reported(tr, (lo - 1.0).tolist(), tight_hi)
             if not moving and n % 4 != 1:
-                rest_proven += ruckig_planner._inside_by_reported(tr, (lo - 1.0).tolist(), (hi + 1.0).tolist())
+                wide = ((lo - 1.0).tolist(), (hi + 1.0).tolist())
+                rest_proven += ruckig_planner._inside_by_reported(tr, *wide)
         assert rest_proven >= 90
 
     def test_cheap_bound_proves_only_what_the_exact_extrema_confirm(self) -> None:

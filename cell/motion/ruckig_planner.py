@@ -253,8 +253,9 @@ def _inside_by_reported(trajectory: Trajectory, lower: list[float], upper: list[
     ruckig 0.19.4's ``position_extrema`` covers the phase boundaries and the velocity roots of
     the jerk phases but misses an extremum inside a constant-acceleration phase, which needs the
     velocity to change sign there. So the reported extrema are used only for DoFs whose boundary
-    velocities never change sign (beyond :data:`_SIGN_TOL`; every rest-to-rest motion) and with no brake pre-phase, and
-    only when they clear the range by :data:`_REPORTED_MARGIN`. ``False`` means "not proven".
+    velocities never change sign (beyond :data:`_SIGN_TOL`; every rest-to-rest motion) and with
+    no brake pre-phase, and only when they clear the range by :data:`_REPORTED_MARGIN`.
+    ``False`` means "not proven".
     """
     reported = trajectory.position_extrema
     for d, profile in enumerate(trajectory.profiles[0]):
