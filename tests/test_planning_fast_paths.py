@@ -20,9 +20,11 @@ from rog_cell.cell.kinematics import (
     fk_flange,
     fk_flange_batch,
     fk_flange_closed_batch,
+    ik_branch_of,
     ik_branches,
     ik_nearest,
     ik_nearest_of,
+    ik_on_branch,
     load_fr5_model,
 )
 from rog_cell.cell.motion import BoundaryState, PositionLimitError, calculate, ruckig_planner
@@ -159,6 +161,25 @@ def test_validate_transform_rejects_what_numpy_checks_reject() -> None:
         validate_transform(bottom)
 
 
+def test_side_rotation_is_the_rodrigues_matrix_rotation() -> None:
+    """The scalar side-grasp frame: approach = d0 rolled about n by the matrix exponential."""
+    rng = np.random.default_rng(13)
+    for _ in range(50):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        d0 = np.cross(n, rng.normal(size=3))
+        d0 /= np.linalg.norm(d0)
+        roll = float(rng.uniform(-90.0, 90.0))
+        flip = float(rng.choice([1.0, -1.0]))
+        R = grasp_module._side_rotation(n, d0, roll, flip)
+        K = np.array([[0.0, -n[2], n[1]], [n[2], 0.0, -n[0]], [-n[1], n[0], 0.0]])
+        a = math.radians(roll)
+        z = (np.eye(3) + math.sin(a) * K + (1.0 - math.cos(a)) * (K @ K)) @ d0
+        np.testing.assert_allclose(R[:, 2], z, atol=1e-12)
+        np.testing.assert_allclose(R[:, 0], flip * np.cross(z, n) / np.linalg.norm(np.cross(z, n)), atol=1e-12)
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+
+
 # --------------------------------------------------------------------------- IK branches
 
 
@@ -187,6 +208,42 @@ def test_ik_nearest_of_shared_branches_is_ik_nearest() -> None:
     far = np.eye(4)
     far[:3, 3] = [3.0, 0.0, 0.0]
     assert not ik_nearest_of(model, ik_branches(model, far), np.zeros(6)).ok
+
+
+def test_ik_on_branch_is_ik_nearests_branch_first_answer() -> None:
+    """Where one branch decides alone, ``ik_on_branch`` is exactly ``ik_nearest(branch=b).q``;
+    elsewhere (singular, no in-limit solution on the branch) it declines."""
+    model = load_fr5_model(CFG)
+    rng = np.random.default_rng(9)
+    solved = declined = 0
+    for k in range(200):
+        q = rng.uniform(model.lower, model.upper) * 0.9
+        if k % 20 == 0:
+            q[4] = 0.0  # the wrist singularity: q6 would follow a reference
+        T = fk_flange(model, q)
+        for b in range(8):
+            q_b = ik_on_branch(model, T, b)
+            ref = np.clip(q + rng.normal(scale=0.5, size=6), model.lower, model.upper)
+            r = ik_nearest(model, T, ref, branch=b)
+            if q_b is None:
+                declined += 1
+                continue
+            solved += 1
+            assert r.ok and r.branch == b and np.array_equal(r.q, q_b)
+    assert solved > 600 and declined > 50
+    with pytest.raises(PoseError):
+        ik_on_branch(model, np.full((4, 4), np.nan), 0)
+
+
+def test_ik_branch_of_is_the_branch_ik_nearest_reports() -> None:
+    model = load_fr5_model(CFG)
+    rng = np.random.default_rng(10)
+    for q in rng.uniform(model.lower, model.upper, size=(500, 6)):
+        r = ik_nearest(model, fk_flange(model, q), q)
+        assert r.ok and np.abs(r.q - q).max() < 1e-6
+        assert ik_branch_of(model, q) == r.branch
+    q = np.array([0.3, -1.2, 1.5, -1.9, 0.0, 0.4])  # sin q5 = 0: the wrist singularity
+    assert ik_branch_of(model, q) is None
 
 
 # --------------------------------------------------------------------------- ruckig limit check
