@@ -176,7 +176,8 @@ def test_side_rotation_is_the_rodrigues_matrix_rotation() -> None:
         a = math.radians(roll)
         z = (np.eye(3) + math.sin(a) * K + (1.0 - math.cos(a)) * (K @ K)) @ d0
         np.testing.assert_allclose(R[:, 2], z, atol=1e-12)
-        np.testing.assert_allclose(R[:, 0], flip * np.cross(z, n) / np.linalg.norm(np.cross(z, n)), atol=1e-12)
+        x = np.cross(z, n)
+        np.testing.assert_allclose(R[:, 0], flip * x / np.linalg.norm(x), atol=1e-12)
         np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
 
 
