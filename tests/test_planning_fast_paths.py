@@ -295,6 +295,27 @@ def test_segment_sample_is_at_time_per_sample() -> None:
             assert np.array_equal(q[k], p) and np.array_equal(qd[k], v) and np.array_equal(qdd[k], a)
 
 
+def test_segment_positions_are_the_sampled_positions() -> None:
+    """The array evaluation of the phases gives ruckig's ``at_time`` positions, bit for bit (a
+    resting DoF, a start velocity and the brake pre-phase included)."""
+    rng = np.random.default_rng(5)
+    braked = 0
+    for n in range(60):
+        start, target = _random_segment(rng, 1 + n % 3)
+        if n % 5 == 0:  # a start faster than the limit: ruckig brakes first
+            start = BoundaryState(start.position, np.full(start.dofs, 4.0))
+        if n % 7 == 0:  # one DoF already at its goal, at rest
+            pos = target.position.copy()
+            pos[0] = start.position[0]
+            start = BoundaryState(start.position)
+            target = BoundaryState(pos)
+        seg = calculate(start, target, max_velocity=3.2, max_acceleration=12.0, max_jerk=90.0)
+        braked += any(p.brake.duration > 0.0 for p in seg._trajectory.profiles[0])
+        times = np.concatenate([[-0.1, 0.0], np.linspace(0.0, seg.duration + 0.2, 61)])
+        assert np.array_equal(seg.positions(times), seg.sample(times)[0])
+    assert braked > 0
+
+
 # --------------------------------------------------------------------------- whole plans
 
 

@@ -374,7 +374,7 @@ def _track(
     if geometry.length_m > 0.0 and geometry.angle_rad > 0.0:
         step = 1  # translation and rotation follow different profiles: no single path parameter
     t = sample_times(profile.duration, options.rate_hz)
-    sa, _, _ = profile.sample(t)
+    sa = profile.positions(t)
     n = t.size
     poses = _tool_poses(geometry, sa[:, 0], sa[:, 1])
     knots = np.arange(0, n, step, dtype=np.int64)

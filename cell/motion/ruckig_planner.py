@@ -170,6 +170,31 @@ class RuckigSegment:
         out = flat.reshape(len(ts), 3, self.dofs).transpose(1, 0, 2).copy()
         return out[0], out[1], out[2]
 
+    def positions(self, times: ArrayLike) -> NDArray[np.float64]:
+        """Positions (N, n) at the (N,) times ``times`` (s): the first output of :meth:`sample`,
+        evaluated from the profile phases as arrays instead of one ``at_time`` per sample."""
+        ts = np.asarray(times, dtype=np.float64).reshape(-1)
+        profiles = self._trajectory.profiles[0]
+        if any(p.brake.duration > 0.0 for p in profiles):
+            return self.sample(ts)[0]
+        t = np.minimum(ts, self.duration)
+        out = np.empty((ts.size, self.dofs))
+        for d, prof in enumerate(profiles):
+            v_list, a_list, j_list = prof.v, prof.a, prof.j
+            if not (any(v_list) or any(a_list) or any(j_list)):  # this DoF does not move
+                out[:, d] = prof.p[0]
+                continue
+            # Phase k spans [T_k, T_{k+1}) of the cumulative durations; past the end, the final
+            # state (phase 7, zero jerk). p, v, a hold the state at each phase start.
+            ends = np.cumsum(prof.t)
+            k = np.searchsorted(ends, t, side="right")
+            tau = t - np.concatenate(([0.0], ends))[k]
+            p, v, a, j = np.array([prof.p, v_list, a_list, [*j_list, 0.0]])[:, k]
+            out[:, d] = p + tau * (v + tau * (a / 2.0 + tau * j / 6.0))
+        out[ts >= self.duration] = self._trajectory.at_time(self.duration)[0]  # ruckig's end state
+        out[ts <= 0.0] = self.start.position
+        return out
+
 
 def _phases_extrema(
     durations: list[float], p: list[float], v: list[float], a: list[float], j: list[float], t0: float
@@ -322,6 +347,8 @@ def _limit_list(value: ArrayLike, what: str, n: int) -> list[float]:
     """``value`` (an (n,) vector or a scalar for every DoF) as n floats, each finite and > 0."""
     if type(value) is np.ndarray and value.shape == (n,) and value.dtype == np.float64:
         values: list[float] = value.tolist()
+    elif type(value) in (list, tuple) and len(value) == n and all(type(x) is float for x in value):
+        values = list(value)
     else:
         arr = np.asarray(value, dtype=np.float64)
         values = as_joint_vector(
