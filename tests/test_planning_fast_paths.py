@@ -23,8 +23,8 @@ from rog_cell.cell.kinematics import (
     ik_branch_of,
     ik_branches,
     ik_nearest,
+    ik_nearest_batch,
     ik_nearest_of,
-    ik_on_branch,
     load_fr5_model,
 )
 from rog_cell.cell.motion import BoundaryState, PositionLimitError, calculate, ruckig_planner
@@ -211,29 +211,35 @@ def test_ik_nearest_of_shared_branches_is_ik_nearest() -> None:
     assert not ik_nearest_of(model, ik_branches(model, far), np.zeros(6)).ok
 
 
-def test_ik_on_branch_is_ik_nearests_branch_first_answer() -> None:
-    """Where one branch decides alone, ``ik_on_branch`` is exactly ``ik_nearest(branch=b).q``;
-    elsewhere (singular, no in-limit solution on the branch) it declines."""
+def test_ik_nearest_batch_is_ik_nearest_per_pose() -> None:
+    """Every pose the batch decides gets ``ik_nearest``'s answer (branch preference included):
+    reachable, unreachable, out-of-limit and near-singular poses alike; singular ones are left
+    to the scalar solver."""
     model = load_fr5_model(CFG)
     rng = np.random.default_rng(9)
-    solved = declined = 0
-    for k in range(200):
-        q = rng.uniform(model.lower, model.upper) * 0.9
-        if k % 20 == 0:
-            q[4] = 0.0  # the wrist singularity: q6 would follow a reference
-        T = fk_flange(model, q)
-        for b in range(8):
-            q_b = ik_on_branch(model, T, b)
-            ref = np.clip(q + rng.normal(scale=0.5, size=6), model.lower, model.upper)
-            r = ik_nearest(model, T, ref, branch=b)
-            if q_b is None:
-                declined += 1
+    q = rng.uniform(model.lower, model.upper, size=(400, 6))
+    q[::25, 4] = 0.0  # the wrist singularity: the scalar solver's call (q6 follows the reference)
+    q[1::25, 4] = 1e-9  # next to it, still decided
+    T = np.array([fk_flange(model, qk) for qk in q])
+    T[::40, :3, 3] *= 2.5  # out of reach
+    undecided = 0
+    for branch in (None, 0, 3, 6):
+        ref = rng.uniform(model.lower, model.upper)
+        batch = ik_nearest_batch(model, T, ref, branch=branch)
+        for i in range(T.shape[0]):
+            r = ik_nearest(model, T[i], ref, branch=branch)
+            if not batch.decided[i]:
+                undecided += 1
                 continue
-            solved += 1
-            assert r.ok and r.branch == b and np.array_equal(r.q, q_b)
-    assert solved > 600 and declined > 50
+            assert bool(batch.ok[i]) == r.ok
+            if r.ok:
+                assert batch.branch[i] == r.branch
+                np.testing.assert_allclose(batch.q[i], r.q, atol=1e-9)
+    assert 0 < undecided <= 4 * 20
     with pytest.raises(PoseError):
-        ik_on_branch(model, np.full((4, 4), np.nan), 0)
+        ik_nearest_batch(model, np.full((2, 4, 4), np.nan), np.zeros(6))
+    with pytest.raises(PoseError):
+        ik_nearest_batch(model, np.stack([np.diag([1.0, 1.0, -1.0, 1.0])]), np.zeros(6))
 
 
 def test_ik_branch_of_is_the_branch_ik_nearest_reports() -> None:

@@ -13,7 +13,8 @@ controller tool 0), ``g`` = gripper TCP; joints are (6,) radians.
 * Closed-form IK: :func:`ik_all` (every branch, (k, 6)), :func:`ik_nearest` (the in-limit solution
   nearest the current joints, an :class:`IkResult`), and their ``_tcp`` variants;
   :func:`ik_branches` + :func:`ik_nearest_of` solve a pose once for several reference joints;
-  :func:`ik_on_branch` solves one branch alone; :func:`ik_branch_of` tells the branch of joints.
+  :func:`ik_branch_of` tells the branch of joints;
+  :func:`ik_nearest_batch` solves many poses from one reference at once.
 * Iterative IK: :func:`clik` (Pinocchio damped least squares, a :class:`ClikResult`).
 
 This package does not plan motions (see :mod:`rog_cell.cell.motion`) or check collisions.
@@ -45,9 +46,9 @@ from ._ik import (
     ik_nearest,
     ik_nearest_of,
     ik_nearest_tcp,
-    ik_on_branch,
     joint_distance,
 )
+from ._ik_batch import NearestBatch, ik_nearest_batch
 from ._model import (
     FLANGE_FRAME,
     DhParams,
@@ -78,6 +79,7 @@ __all__ = [
     "JointVectorError",
     "KinematicsError",
     "ModelError",
+    "NearestBatch",
     "build_fr5_model",
     "clik",
     "fk_flange",
@@ -90,9 +92,9 @@ __all__ = [
     "ik_branch_of",
     "ik_branches",
     "ik_nearest",
+    "ik_nearest_batch",
     "ik_nearest_of",
     "ik_nearest_tcp",
-    "ik_on_branch",
     "jacobian_flange",
     "joint_distance",
     "load_fr5_model",

@@ -65,7 +65,6 @@ __all__ = [
     "ik_nearest",
     "ik_nearest_of",
     "ik_nearest_tcp",
-    "ik_on_branch",
     "joint_distance",
 ]
 
@@ -559,27 +558,6 @@ def ik_branch_of(model: Fr5Model, q: ArrayLike) -> int | None:
     if abs(x) < 1e-6 or abs(s5) < 1e-6 or abs(s3) < 1e-6:
         return None
     return 4 * (0 if x < 0.0 else 1) + 2 * (0 if s5 > 0.0 else 1) + (0 if s3 > 0.0 else 1)
-
-
-def ik_on_branch(model: Fr5Model, T_base_co: ArrayLike, branch: int) -> NDArray[np.float64] | None:
-    """The in-limit solution (6,) rad of analytic branch ``branch`` of a flange pose, when it is
-    determined by the pose alone; ``None`` otherwise.
-
-    ``None`` covers a branch without an in-limit solution, a pose at the shoulder or wrist
-    singularity (where branches merge or q6 would follow a reference) and multi-turn joint
-    ranges. Where this returns a solution it is exactly what ``ik_nearest(model, T_base_co,
-    q_ref, branch=branch).q`` returns for any ``q_ref``, at a fraction of the cost (no search
-    over branches or ``2 pi`` variants); where it returns ``None``, ask :func:`ik_nearest`.
-
-    Raises:
-        PoseError: ``T_base_co`` is not a finite rigid transform.
-    """
-    rows = _pose_rows(T_base_co, "T_base_co")
-    raw, _, hinted = _solve(model, rows, 0.0, only=branch)
-    if hinted or len(raw) != 1 or raw[0][6] != branch or not model.single_turn:
-        return None
-    q = _single_variant(raw[0], model.lower_list, model.upper_list)
-    return None if q is None else np.array(q, dtype=np.float64)
 
 
 def ik_branches(model: Fr5Model, T_base_co: ArrayLike) -> IkBranches:

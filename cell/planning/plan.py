@@ -38,8 +38,8 @@ from ..kinematics import (
     fk_flange,
     ik_branches,
     ik_nearest,
+    ik_nearest_batch,
     ik_nearest_of,
-    ik_on_branch,
 )
 from ..motion import (
     CartesianLimits,
@@ -508,21 +508,26 @@ class Planner:
         v_max = self.joint_limits.velocity.tolist()
         q1 = wp1.q.tolist()
         branch1 = cache.nearest(wp1.T_base_co, q_start).branch  # cached: wp1 was just solved
-        R_g_co = self.model.T_g_co[:3, :3]
-        p4 = p_g_star + np.array([0.0, 0.0, planning.place_approach_height_m])
-        t_g_co = self.model.T_g_co[:3, 3]
+        # Ranking only: the branch wp1 is on first (a reorientation that changes branch is slow
+        # anyway); the plan's own wp4 below is the nearest solution of every branch. All yaws
+        # are solved at once; a pose the batch leaves undecided or unreachable is solved alone
+        # (which also words the reason).
+        rotations = list(placement_rotations(R_taught_g, n_g, planning.place_yaws_deg))
+        R_all = np.array([R for _, R in rotations])
+        T_co4 = np.empty((len(rotations), 4, 4))
+        T_co4[:, :3, :3] = R_all @ self.model.T_g_co[:3, :3]
+        T_co4[:, :3, 3] = R_all @ self.model.T_g_co[:3, 3] + (
+            p_g_star + np.array([0.0, 0.0, planning.place_approach_height_m])
+        )
+        T_co4[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        batch = ik_nearest_batch(self.model, T_co4, wp1.q, branch=branch1 if branch1 >= 0 else None)
         ranked: list[tuple[float, float, NDArray[np.float64], NDArray[np.float64]]] = []
         last_reject: _Reject | None = None
-        for yaw, R_place in placement_rotations(R_taught_g, n_g, planning.place_yaws_deg):
-            # Ranking only: the branch wp1 is on first (a reorientation that changes branch is
-            # slow anyway); the plan's own wp4 below is the nearest solution of every branch.
-            T_co4 = np.empty((4, 4))
-            T_co4[:3, :3] = R_place @ R_g_co
-            T_co4[:3, 3] = R_place @ t_g_co + p4
-            T_co4[3] = (0.0, 0.0, 0.0, 1.0)
-            q4 = ik_on_branch(self.model, T_co4, branch1) if branch1 >= 0 else None
-            if q4 is None:
-                ik4 = ik_nearest(self.model, T_co4, wp1.q, branch=branch1)
+        for i, (yaw, R_place) in enumerate(rotations):
+            if batch.decided[i] and batch.ok[i]:
+                q4 = batch.q[i]
+            else:
+                ik4 = ik_nearest(self.model, T_co4[i], wp1.q, branch=branch1)
                 if not ik4.ok or ik4.q is None:
                     last_reject = _Reject("ik", str(ik4.reason), f"wp4: {ik4.message}")
                     continue
