@@ -30,7 +30,7 @@ from rog_cell.cell.kinematics import (
 from rog_cell.cell.motion import BoundaryState, PositionLimitError, calculate, ruckig_planner
 from rog_cell.cell.planning import PickTarget, Plan, Planner, fit_body, frame_from_z, grasp_candidates
 from rog_cell.cell.planning import grasp as grasp_module
-from rog_cell.cell.planning.grasp import check_grasp
+from rog_cell.cell.planning.grasp import GraspCheckCache, check_grasp
 from rog_cell.cell.pose import PoseError, validate_transform
 
 CFG = CellConfig()
@@ -83,7 +83,7 @@ def test_finger_lowest_z_is_the_lowest_box_corner() -> None:
         T[:3, 3] = rng.uniform(-0.5, 0.5, 3)
         opening = float(rng.uniform(0.0, 0.05))
         plus, minus = grasp_module._fingers_lowest_z(T, opening, fingers)
-        (c_plus, h), (c_minus, _) = grasp_module._finger_boxes(T, opening, fingers)
+        (c_plus, h), (c_minus, _) = grasp_module._finger_boxes(opening, fingers)
         assert plus == pytest.approx(_corner_lowest(T, c_plus, h), abs=1e-12)
         assert minus == pytest.approx(_corner_lowest(T, c_minus, h), abs=1e-12)
 
@@ -92,15 +92,14 @@ def _brute_force_neighbours(candidate, target, opening: float) -> list[int]:  # 
     """Neighbour points in each finger box (+x_g first), every point tested (the reference)."""
     T = candidate.T_base_g
     local = (target.obstacle_points_base - T[:3, 3]) @ T[:3, :3]
-    boxes = grasp_module._finger_boxes(
-        T, opening, CFG.planning.fingers, back_m=CFG.planning.approach_distance_m
-    )
+    boxes = grasp_module._finger_boxes(opening, CFG.planning.fingers, back_m=CFG.planning.approach_distance_m)
     margin = grasp_module._NEIGHBOUR_MARGIN_M
     return [int(np.count_nonzero(np.all(np.abs(local - c) <= h + margin, axis=1))) for c, h in boxes]
 
 
 def test_neighbour_check_agrees_with_testing_every_point() -> None:
-    """The slab pre-filter keeps every point that can be in a finger box: same verdicts, same counts."""
+    """The slab pre-filter keeps every point that can be in a finger box: same verdicts, same counts;
+    and the check cache (finger swaps share their counts) changes neither."""
     rng = np.random.default_rng(5)
     planning = CFG.planning
     profile = planning.profiles["tomato"]
@@ -113,8 +112,12 @@ def test_neighbour_check_agrees_with_testing_every_point() -> None:
         spots *= rng.uniform(0.035, 0.09, (4, 1)) / np.linalg.norm(spots, axis=1, keepdims=True)
         cloud = body.center_base + np.repeat(spots, 500, axis=0) + rng.normal(scale=0.008, size=(2000, 3))
         target = replace(base, obstacle_points_base=cloud[cloud[:, 2] > 0.006])
+        cache = GraspCheckCache()
         for c in grasp_candidates(target, body, profile, planning, 0.05):
             check = check_grasp(c, target, body, profile, planning, 0.05)
+            cached = check_grasp(c, target, body, profile, planning, 0.05, cache=cache)
+            assert (cached.ok, cached.reason, cached.detail) == (check.ok, check.reason, check.detail)
+            assert cached.width_m == pytest.approx(check.width_m, abs=1e-12)  # one width per axis line
             if check.reason not in (None, "neighbour_in_fingers"):
                 continue
             opening = min(0.05, check.width_m + planning.fingers.preshape_margin_m)

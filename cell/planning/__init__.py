@@ -8,7 +8,7 @@
   :class:`PlanFailure`.
 """
 
-from .grasp import GraspCandidate, GraspCheck, check_grasp, grasp_candidates
+from .grasp import GraspCandidate, GraspCheck, GraspCheckCache, check_grasp, grasp_candidates
 from .placement import (
     align_to_down,
     connector_pose,
@@ -24,6 +24,7 @@ __all__ = [
     "BodyEstimate",
     "GraspCandidate",
     "GraspCheck",
+    "GraspCheckCache",
     "Phase",
     "PickTarget",
     "Plan",

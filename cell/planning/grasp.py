@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -39,7 +39,15 @@ from numpy.typing import NDArray
 from ..config import FingerGeometryConfig, PlanningConfig, ProduceProfile
 from .target import BodyEstimate, PickTarget, frame_from_z, target_frame
 
-__all__ = ["GraspMode", "GraspReject", "GraspCandidate", "GraspCheck", "grasp_candidates", "check_grasp"]
+__all__ = [
+    "GraspMode",
+    "GraspReject",
+    "GraspCandidate",
+    "GraspCheck",
+    "GraspCheckCache",
+    "grasp_candidates",
+    "check_grasp",
+]
 
 GraspMode = Literal["top_down", "side", "along_normal"]
 GraspReject = Literal[
@@ -73,6 +81,24 @@ class GraspCheck:
     width_m: float
     reason: GraspReject | None = None
     detail: str = ""
+
+
+@dataclass
+class GraspCheckCache:
+    """What the checks of one target's candidates share (see :func:`check_grasp`).
+
+    A candidate and its finger swap (the same TCP, x_g and y_g reversed) have the same width,
+    and each finger box of one is the other finger's box of the other: both are computed once.
+
+    Attributes:
+        widths: the produce's robust width along each closing axis (m), keyed by the axis with a
+            fixed sign.
+        finger_counts: neighbour points in the +x_g and the −x_g finger box, keyed by the TCP
+            pose with x_g given that same sign, and the opening.
+    """
+
+    widths: dict[tuple[float, float, float], float] = field(default_factory=dict)
+    finger_counts: dict[tuple[bytes, bytes, float], tuple[int, int]] = field(default_factory=dict)
 
 
 _EYE4 = np.eye(4)
@@ -250,7 +276,7 @@ def _raise_in_pads(
 
 
 def _finger_boxes(
-    T_base_g: NDArray[np.float64], opening_m: float, fingers: FingerGeometryConfig, *, back_m: float = 0.0
+    opening_m: float, fingers: FingerGeometryConfig, *, back_m: float = 0.0
 ) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
     """The two finger volumes as (centre in g, half extents) boxes, optionally swept back along −z_g."""
     x_c, z_c, half = _finger_box(opening_m, fingers, back_m)
@@ -308,13 +334,12 @@ def check_grasp(
     planning: PlanningConfig,
     stroke_m: float,
     *,
-    widths: dict[tuple[float, float, float], float] | None = None,
+    cache: GraspCheckCache | None = None,
 ) -> GraspCheck:
     """Check one candidate against the stroke, enclosure, table and neighbours (no motion).
 
-    ``widths``: a cache of the produce's width along closing axes, for the candidates of one
-    target (the width depends only on the axis line: neither on the TCP position nor on which
-    finger is which).
+    ``cache``: what the checks of one target's candidates share (:class:`GraspCheckCache`); the
+    verdicts are the same with or without it.
     """
     T = candidate.T_base_g
     R, p = T[:3, :3], T[:3, 3]
@@ -324,11 +349,11 @@ def check_grasp(
     x0, x1, x2 = R[:, 0].tolist()
     sign = 1.0 if (x0, x1, x2) >= (0.0, 0.0, 0.0) else -1.0
     key = (round(sign * x0, 12), round(sign * x1, 12), round(sign * x2, 12))
-    width = widths.get(key) if widths is not None else None
+    width = cache.widths.get(key) if cache is not None else None
     if width is None:
         width = _robust_extent(target.body_points_base @ (sign * R[:, 0]))
-        if widths is not None:
-            widths[key] = width
+        if cache is not None:
+            cache.widths[key] = width
     if width > stroke_m - _STROKE_MARGIN_M:
         return GraspCheck(False, width, "too_wide", f"{width * 1000:.1f} mm along the closing axis > stroke")
     lo, hi = profile.diameter_range_m
@@ -361,24 +386,55 @@ def check_grasp(
 
     obstacles = target.obstacle_points_base
     if obstacles.shape[0] > 3:
-        # Both finger boxes span |y_g| <= width / 2 (+ margin): points outside that slab (with a
-        # round-off slack) cannot be in either, and more than 3 in one box are needed to reject.
-        y_axis = R[:, 1]
-        half_slab = fingers.width_m / 2.0 + _NEIGHBOUR_MARGIN_M + 1e-9
-        slab = np.abs(obstacles @ y_axis - float(p @ y_axis)) <= half_slab
-        near = np.compress(slab, obstacles, axis=0) - p  # = obstacles[slab], faster for rows
-        boxes = (
-            _finger_boxes(T, opening, fingers, back_m=planning.approach_distance_m)
-            if near.shape[0] > 3
-            else []
-        )
-        local_obs = near @ R
-        for centre, half in boxes:
-            within = np.abs(local_obs - centre) <= half + _NEIGHBOUR_MARGIN_M
-            inside = within[:, 0] & within[:, 1] & within[:, 2]  # all(axis=1), written out: faster
-            count = int(np.count_nonzero(inside))
+        back = planning.approach_distance_m
+        if cache is None:
+            counts = _finger_counts(obstacles, R, p, opening, fingers, back)
+        else:
+            # The finger swap of this pose (x_g, y_g reversed) counts the same boxes the other
+            # way round: both share one entry, computed with x_g given the width key's sign.
+            R_key = R if sign > 0.0 else R * _SWAP
+            count_key = (p.tobytes(), R_key.tobytes(), opening)
+            counts = cache.finger_counts.get(count_key)  # type: ignore[assignment]
+            if counts is None:
+                counts = cache.finger_counts[count_key] = _finger_counts(
+                    obstacles, R_key, p, opening, fingers, back
+                )
+            if sign < 0.0:
+                counts = (counts[1], counts[0])
+        for count in counts:  # the +x_g finger first
             if count > 3:
                 return GraspCheck(
                     False, width, "neighbour_in_fingers", f"{count} points of a neighbour in a finger's path"
                 )
     return GraspCheck(True, width)
+
+
+_SWAP = np.array([-1.0, -1.0, 1.0])
+"""Column signs that turn a gripper orientation into its finger swap (x_g, y_g reversed)."""
+
+
+def _finger_counts(
+    obstacles: NDArray[np.float64],
+    R: NDArray[np.float64],
+    p: NDArray[np.float64],
+    opening_m: float,
+    fingers: FingerGeometryConfig,
+    back_m: float,
+) -> tuple[int, int]:
+    """Neighbour points (``base``, m) inside the +x_g and the −x_g finger box of a gripper at
+    ``(R, p)`` opened ``opening_m``, each box swept back ``back_m`` along −z_g (with the margin)."""
+    # Both finger boxes span |y_g| <= width / 2 (+ margin): points outside that slab (with a
+    # round-off slack) cannot be in either.
+    y_axis = R[:, 1]
+    half_slab = fingers.width_m / 2.0 + _NEIGHBOUR_MARGIN_M + 1e-9
+    slab = np.abs(obstacles @ y_axis - float(p @ y_axis)) <= half_slab
+    near = np.compress(slab, obstacles, axis=0) - p  # = obstacles[slab], faster for rows
+    if near.shape[0] <= 3:  # more than 3 points in one box are needed to reject
+        return 0, 0
+    local_obs = near @ R
+    counts = []
+    for centre, half in _finger_boxes(opening_m, fingers, back_m=back_m):
+        within = np.abs(local_obs - centre) <= half + _NEIGHBOUR_MARGIN_M
+        inside = within[:, 0] & within[:, 1] & within[:, 2]  # all(axis=1), written out: faster
+        counts.append(int(np.count_nonzero(inside)))
+    return counts[0], counts[1]

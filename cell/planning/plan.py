@@ -53,7 +53,7 @@ from ..motion import (
     plan_linear_motion,
 )
 from ..motion.fr5_line_kinematics import Fr5LineKinematics, fr5_joint_limits
-from .grasp import GraspCandidate, GraspCheck, check_grasp, grasp_candidates
+from .grasp import GraspCandidate, GraspCheck, GraspCheckCache, check_grasp, grasp_candidates
 from .placement import (
     connector_pose,
     holder_gripper_point,
@@ -377,7 +377,7 @@ class Planner:
         candidates = grasp_candidates(
             target, body, profile, self.planning, self.stroke_m, top_down=top_down_upward is None
         )
-        widths: dict[tuple[float, float, float], float] = {}
+        check_cache = GraspCheckCache()
         for _, members in itertools.groupby(candidates, key=lambda c: (c.mode, c.group)):
             passing: list[tuple[GraspCandidate, GraspCheck]] = []
             for c in members:
@@ -387,7 +387,7 @@ class Planner:
                 if upward is not None:
                     rejections.append(Rejection(c.label, "placement", "place_upward", upward))
                     continue
-                check = check_grasp(c, target, body, profile, self.planning, self.stroke_m, widths=widths)
+                check = check_grasp(c, target, body, profile, self.planning, self.stroke_m, cache=check_cache)
                 if check.ok:
                     passing.append((c, check))
                 else:
