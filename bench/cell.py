@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     robust = [r for r in results if r.estimator == "robust"]
     cycles = [c for r in robust for c in r.cycles_s]
     plans = [p for r in robust for p in r.plan_ms]
-    plan_picks = [p for r in robust for p in r.plan_pick_ms]
+    targets = [p for r in robust for p in r.target_ms]
     summary = {
         "trials_per_case": trials,
         "masks": args.masks,
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         "cycle_s_mean": statistics.mean(cycles) if cycles else None,
         "cycle_s_median": statistics.median(cycles) if cycles else None,
         "plan_ms_median": statistics.median(plans) if plans else None,
-        "plan_pick_ms_median": statistics.median(plan_picks) if plan_picks else None,
+        "target_ms_median": statistics.median(targets) if targets else None,
         "cases": [r.to_json() for r in results],
         "wall_s": time.monotonic() - t0,
     }

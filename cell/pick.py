@@ -333,11 +333,16 @@ class PickRunner:
                 unmeasured_reasons.append(result.reason)
                 continue
             record.produce = result.produce
-            t_plan = time.perf_counter()
             with ctx.compute():
+                t_target = time.perf_counter()
                 target = self.pick_target(result, frame, T_base_ca)
+                t_plan = time.perf_counter()
                 plan = planner.plan_pick(target, holder_id, T_base_co_star, q_start=ctx.robot.state().q)
-            record.perception["plan_ms"] = (time.perf_counter() - t_plan) * 1e3
+                t_done = time.perf_counter()
+            # Building the planner's input from the frame (neighbour points) and planning (every
+            # IK, trajectory and check), ms.
+            record.perception["target_ms"] = (t_plan - t_target) * 1e3
+            record.perception["plan_ms"] = (t_done - t_plan) * 1e3
             if isinstance(plan, Plan):
                 break
             skipped.append(

@@ -44,9 +44,9 @@ class TrialSummary:
     successes: int = 0
     cycles_s: list[float] = field(default_factory=list)
     plan_ms: list[float] = field(default_factory=list)
-    """Target building (neighbour points) plus planning, per pick, ms."""
-    plan_pick_ms: list[float] = field(default_factory=list)
-    """``Planner.plan_pick`` alone (every IK, trajectory and check), per pick, ms."""
+    """Planning (``Planner.plan_pick``: every IK, trajectory and check) of each pick, ms."""
+    target_ms: list[float] = field(default_factory=list)
+    """Building the planner's input from the frame (body and neighbour points) per pick, ms."""
     normal_err_deg: list[float] = field(default_factory=list)
     failures: Counter[str] = field(default_factory=Counter)
     wall_s: float = 0.0
@@ -69,7 +69,7 @@ class TrialSummary:
             "cycle_s_mean": statistics.mean(self.cycles_s) if self.cycles_s else None,
             "cycle_s_median": med(self.cycles_s),
             "plan_ms_median": med(self.plan_ms),
-            "plan_pick_ms_median": med(self.plan_pick_ms),
+            "target_ms_median": med(self.target_ms),
             "normal_err_median_deg": med(self.normal_err_deg),
             "failures": dict(self.failures),
         }
@@ -185,12 +185,10 @@ async def _run(
                 why = ended.reason or f"{ended.status.value}, cell {ctl.state.value}: {ctl.reason}"
                 summary.failures[f"no_record:{why}"] += 1
             if record is not None:
-                plan_ms = record.perception.get("plan_ms")
-                if plan_ms is not None:
-                    summary.plan_ms.append(float(plan_ms))
-                pick_ms = (record.plan or {}).get("plan_ms")
-                if pick_ms is not None:
-                    summary.plan_pick_ms.append(float(pick_ms))
+                for key, into in (("plan_ms", summary.plan_ms), ("target_ms", summary.target_ms)):
+                    ms = record.perception.get(key)
+                    if ms is not None:
+                        into.append(float(ms))
                 err = record.truth.get("normal_err_deg")
                 if err is not None and math.isfinite(err):
                     summary.normal_err_deg.append(float(err))

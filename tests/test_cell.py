@@ -254,6 +254,9 @@ def test_a_produce_whose_root_cannot_be_measured_is_skipped_for_the_next(
             assert record.outcome is PickOutcome.SUCCESS, record.reason
             assert record.truth["instance_id"] == 2  # the second produce, from the first capture
             assert record.perception["status"] == "ok"
+            # Target building and planning are timed apart; planning is the plan_pick call.
+            assert record.perception["target_ms"] > 0.0 and record.plan is not None
+            assert record.perception["plan_ms"] >= record.plan["plan_ms"] > 0.0
         else:
             assert record.outcome is PickOutcome.TOO_FEW_POINTS
             assert "root points" in str(record.reason) and record.perception["status"] == "too_few_points"

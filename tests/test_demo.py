@@ -26,6 +26,7 @@ def test_demo_prints_the_table_and_a_json_last_line(capsys: pytest.CaptureFixtur
     assert data["successes"] + sum(data["failures"].values()) == 2
     if data["successes"]:
         assert 0.5 < data["cycle_s_mean"] < 30.0 and data["plan_ms_median"] > 0.0
+        assert data["target_ms_median"] > 0.0  # building the planner's input, timed apart
 
 
 def test_demo_refuses_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
