@@ -61,7 +61,7 @@ HOLDER = "h1"
 # Stage name -> the names in the planning module's namespace whose calls it times. Names a
 # planner version does not have are skipped; what no wrapper covers is "other".
 STAGES: dict[str, tuple[str, ...]] = {
-    "ik": ("ik_nearest", "ik_branches", "ik_nearest_of"),
+    "ik": ("ik_nearest", "ik_branches", "ik_nearest_of", "ik_nearest_batch"),
     "line": ("plan_linear_motion",),
     "joint": ("plan_joint_motion", "plan_joint_path"),
     "grasp_checks": ("check_grasp",),
