@@ -266,9 +266,16 @@ class Planner:
         return Waypoint("wp0", T_co @ self.model.T_co_g, T_co, self.q_observe.copy())
 
     def _ik(
-        self, name: str, T_base_g: NDArray[np.float64], q_ref: NDArray[np.float64], cache: _IkCache
+        self,
+        name: str,
+        T_base_g: NDArray[np.float64],
+        q_ref: NDArray[np.float64],
+        cache: _IkCache,
+        T_base_co: NDArray[np.float64] | None = None,
     ) -> Waypoint:
-        T_co = T_base_g @ self.model.T_g_co
+        """The waypoint at TCP pose ``T_base_g`` with the IK solution nearest ``q_ref``; its flange
+        pose is ``T_base_co`` when given (eq. 3 at the holder), else ``T_base_g · T_g_co``."""
+        T_co = T_base_g @ self.model.T_g_co if T_base_co is None else T_base_co
         ik = cache.nearest(T_co, q_ref)
         if not ik.ok or ik.q is None:
             raise _Reject("ik", str(ik.reason), f"{name}: {ik.message}")
@@ -549,7 +556,7 @@ class Planner:
             try:
                 wp3 = self._ik("wp3", T_g3, wp1.q, cache)
                 wp4 = self._ik("wp4", T_g4, wp3.q, cache)
-                wp5 = Waypoint("wp5", T_g5, T_co5, self._ik("wp5", T_g5, wp4.q, cache).q)
+                wp5 = self._ik("wp5", T_g5, wp4.q, cache, T_base_co=T_co5)  # as _quick_cost solved it
             except _Reject as rej:
                 last_reject = rej
                 continue
