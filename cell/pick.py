@@ -30,7 +30,7 @@ from .perception.geometry import backproject_pixels, transform_points
 from .perception.pipeline import PerceptionResult, perceive
 from .perception.segmentation import Instance, Segmenter
 from .perception.truth_segmenter import TruthSegmenter
-from .planning import PickTarget, Plan, PlanFailure, Planner
+from .planning import BodyEstimate, PickTarget, Plan, PlanFailure, Planner, PlanningError, fit_body
 from .records import PhaseTiming, PickOutcome, PickPhase, PickRecord
 from .rgbd import ProduceKind, RgbdFrame
 
@@ -208,8 +208,10 @@ class PickRunner:
         self, result: PerceptionResult, frame: RgbdFrame, T_base_ca: NDArray[np.float64]
     ) -> PickTarget:
         """What the planner gets for one perceived produce: root centroid and normal, the body's
-        points (at most ``_MAX_BODY_POINTS``) and the neighbours' points near the body, in ``base``
-        (m), from a successful perception ``result`` on ``frame`` taken at camera pose ``T_base_ca``."""
+        points (at most ``_MAX_BODY_POINTS``) and the sphere fit to them, and the neighbours'
+        points near the body, in ``base`` (m), from a successful perception ``result`` on
+        ``frame`` taken at camera pose ``T_base_ca``. A body whose points fit no sphere is left
+        to the planner, which reports it (``body_fit``)."""
         assert result.centroid_base is not None and result.normal_base is not None and result.produce
         body_ca = result.body_points_ca
         if body_ca.shape[0] > _MAX_BODY_POINTS:  # plenty for the sphere fit and the width check
@@ -218,6 +220,10 @@ class PickRunner:
         obstacles = np.zeros((0, 3))
         if result.body_mask is not None:
             obstacles = self._neighbour_points(result.body_mask, frame, T_base_ca, result.body_box)
+        try:
+            body: BodyEstimate | None = fit_body(body_base)
+        except PlanningError:
+            body = None
         return PickTarget(
             produce=result.produce,
             c_base=result.centroid_base,
@@ -225,6 +231,7 @@ class PickRunner:
             body_points_base=body_base,
             obstacle_points_base=obstacles,
             score=float(result.score or 0.0),
+            body=body,
         )
 
     def _neighbour_points(

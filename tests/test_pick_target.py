@@ -20,6 +20,7 @@ from rog_cell.cell.perception.geometry import backproject_pixels, transform_poin
 from rog_cell.cell.perception.pipeline import perceive
 from rog_cell.cell.perception.truth_segmenter import TruthSegmenter
 from rog_cell.cell.pick import PickRunner
+from rog_cell.cell.planning import fit_body
 
 
 def _reference_neighbours(body_mask: np.ndarray, frame, T_base_ca: np.ndarray, config) -> np.ndarray:  # type: ignore[no-untyped-def]
@@ -71,4 +72,8 @@ def test_neighbour_points_are_the_window_points_above_the_table(seed: int) -> No
     boxed = runner._neighbour_points(result.body_mask, frame, T_base_ca, loose)
     np.testing.assert_array_equal(boxed, got)
     assert target.body_points_base.shape[0] <= pick_module._MAX_BODY_POINTS
+    # The target carries the body's sphere fit, as the planner would make it from the points.
+    body = fit_body(target.body_points_base)
+    assert target.body is not None and np.array_equal(target.body.center_base, body.center_base)
+    assert (target.body.radius_m, target.body.rms_m) == (body.radius_m, body.rms_m)
     np.testing.assert_allclose(target.c_base, result.centroid_base)

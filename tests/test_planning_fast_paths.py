@@ -343,7 +343,9 @@ def test_plan_waypoints_are_plain_ik_of_their_frames(
     chain = [("wp1", wp["wp0"].q), ("wp2", wp["wp1"].q), ("wp3", wp["wp1"].q), ("wp4", wp["wp3"].q)]
     chain.append(("wp5", wp["wp4"].q))
     for name, q_ref in chain:
-        reference = ik_nearest(model, wp[name].T_base_g @ model.T_g_co, q_ref)
+        # The flange pose solved is the TCP pose moved to the flange (wp5: eq. 3, the same pose).
+        np.testing.assert_allclose(wp[name].T_base_co, wp[name].T_base_g @ model.T_g_co, atol=1e-12)
+        reference = ik_nearest(model, wp[name].T_base_co, q_ref)
         assert reference.ok and np.array_equal(reference.q, wp[name].q), name
     # The straight descent's samples stay on the line (checked by FK at every sample).
     descend = plan.segment("descend")
@@ -353,6 +355,20 @@ def test_plan_waypoints_are_plain_ik_of_their_frames(
     u = (b - a) / np.linalg.norm(b - a)
     off = p - a
     assert np.max(np.linalg.norm(off - np.outer(off @ u, u), axis=1)) <= CFG.motion.line_tolerance_m
+
+
+def test_a_target_that_carries_its_body_fit_plans_the_same(planner: Planner) -> None:
+    """The pick runner fits the body when it builds the target; the plan is the one the planner
+    makes fitting it itself."""
+    target = _sphere_target((0.42, 0.03, 0.022), 0.022, 50.0, 120.0)
+    fitted = replace(target, body=fit_body(target.body_points_base))
+    a = planner.plan_pick(target, "h1", CFG.planning.holders["h1"])
+    b = planner.plan_pick(fitted, "h1", CFG.planning.holders["h1"])
+    assert isinstance(a, Plan) and isinstance(b, Plan)
+    assert np.array_equal(a.body.center_base, b.body.center_base) and a.body.radius_m == b.body.radius_m
+    assert a.grasp.label == b.grasp.label and a.place_yaw_deg == b.place_yaw_deg
+    for name in a.waypoints:
+        assert np.array_equal(a.waypoints[name].q, b.waypoints[name].q)
 
 
 def test_closed_form_batch_fk_is_the_dh_product_and_the_scalar_fk() -> None:

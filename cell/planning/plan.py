@@ -431,7 +431,7 @@ class Planner:
         if profile is None:
             return PlanFailure("no_profile", f"no produce profile for {target.produce!r}")
         try:
-            body = fit_body(target.body_points_base)
+            body = target.body if target.body is not None else fit_body(target.body_points_base)
         except PlanningError as exc:
             return PlanFailure("body_fit", str(exc), plan_ms=(time.perf_counter() - t0) * 1e3)
         T_star = (

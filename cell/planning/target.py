@@ -5,7 +5,8 @@ normal ``n`` in ``base``, the body's 3-D points, and the points of everything el
 table (neighbours the fingers must not hit). The body centre and radius come from a linear
 least-squares sphere fit to the body points (produce are close to spheres; the visible cap
 constrains the centre well), refitted without the points far off the sphere (flying pixels on
-the silhouette).
+the silhouette): made once with the target (the cell's pick runner does), or by the planner
+when a target comes without it.
 
 The paper's target frame (§III-B): ``p_t = c + δ·n`` with its z-axis along ``n``
 (:func:`target_frame`); it is kept in every plan and drawn in the 3-D view.
@@ -101,6 +102,8 @@ class PickTarget:
         body_points_base: (N, 3) the body's visible surface points.
         obstacle_points_base: (M, 3) other points above the table (neighbours).
         score: detection confidence.
+        body: the sphere fit to ``body_points_base`` (:func:`fit_body`) when the target was built
+            with it (the cell's pick runner does); ``None``: the planner fits it.
     """
 
     produce: ProduceKind
@@ -109,6 +112,7 @@ class PickTarget:
     body_points_base: NDArray[np.float64]
     obstacle_points_base: NDArray[np.float64]
     score: float = 1.0
+    body: BodyEstimate | None = None
 
     def __post_init__(self) -> None:
         for name in ("c_base", "n_base"):
