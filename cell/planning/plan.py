@@ -528,7 +528,7 @@ class Planner:
         )
         T_co4[:, 3] = (0.0, 0.0, 0.0, 1.0)
         batch = ik_nearest_batch(self.model, T_co4, wp1.q, branch=branch1 if branch1 >= 0 else None)
-        ranked: list[tuple[float, float, NDArray[np.float64], NDArray[np.float64]]] = []
+        ranked: list[tuple[float, float, NDArray[np.float64]]] = []  # (cost s, yaw deg, R_base_g)
         last_reject: _Reject | None = None
         for i, (yaw, R_place) in enumerate(rotations):
             if batch.decided[i] and batch.ok[i]:
@@ -540,10 +540,10 @@ class Planner:
                     continue
                 q4 = ik4.q
             travel = max(abs(a - b) / v for a, b, v in zip(q4.tolist(), q1, v_max, strict=True))
-            ranked.append((travel + _YAW_COST_S_PER_RAD * math.radians(abs(yaw)), yaw, R_place, q4))
+            ranked.append((travel + _YAW_COST_S_PER_RAD * math.radians(abs(yaw)), yaw, R_place))
         ranked.sort(key=lambda item: item[0])
         place: tuple[float, Waypoint, Waypoint, Waypoint] | None = None
-        for _, yaw, R_place, _ in ranked:
+        for _, yaw, R_place in ranked:
             T_g5 = np.eye(4)
             T_g5[:3, :3] = R_place
             T_g5[:3, 3] = p_g_star
