@@ -25,7 +25,7 @@ from .config import CellConfig
 from .devices import Camera, Gripper, Robot, Trajectory
 from .kinematics import Fr5Model, fk_flange
 from .motion import plan_joint_motion
-from .perception.body_prior import exact_median as _median
+from .perception.body_prior import exact_median
 from .perception.geometry import backproject_pixels, transform_points
 from .perception.pipeline import PerceptionResult, perceive
 from .perception.segmentation import Instance, Segmenter
@@ -265,7 +265,7 @@ class PickRunner:
         scale = frame.depth_scale_m
         box_depth = frame.depth[r0:r1, c0:c1][body_mask[r0:r1, c0:c1]]
         box_depth = box_depth[box_depth > 0]
-        z = _median(box_depth) * scale if box_depth.size else 0.3
+        z = exact_median(box_depth) * scale if box_depth.size else 0.3
         margin = int(frame.intrinsics.fx * _OBSTACLE_WINDOW_M / max(z, 0.05))
         y0, y1 = max(r0 - margin, 0), min(r1 + margin, h)
         x0, x1 = max(c0 - margin, 0), min(c1 + margin, w)
@@ -346,8 +346,8 @@ class PickRunner:
                 t_plan = time.perf_counter()
                 plan = planner.plan_pick(target, holder_id, T_base_co_star, q_start=ctx.robot.state().q)
                 t_done = time.perf_counter()
-            # Building the planner's input from the frame (neighbour points) and planning (every
-            # IK, trajectory and check), ms.
+            # Building the planner's input from the frame (body and neighbour points, the body's
+            # sphere fit) and planning (every IK, trajectory and check), ms.
             record.perception["target_ms"] = (t_plan - t_target) * 1e3
             record.perception["plan_ms"] = (t_done - t_plan) * 1e3
             if isinstance(plan, Plan):

@@ -94,6 +94,12 @@ def test_holder_point_and_equation_3_by_hand() -> None:
     assert np.allclose(T_co[:3, 3], p_g - np.array([0.17, 0.0, 0.0]))
     assert np.allclose((T_co @ T_co_g)[:3, 3], p_g)
     assert np.allclose((T_co @ T_co_g)[:3, :3], R_g)
+    # A stack of orientations gives the stack of poses (the yaw ranking solves them at once).
+    stack = np.array([R_g, rot_x(math.pi), rot_z(0.4) @ rot_x(math.pi)])
+    T_stack = connector_pose(p_g, stack, T_co_g)
+    assert T_stack.shape == (3, 4, 4)
+    for R, T in zip(stack, T_stack, strict=True):
+        assert np.allclose(T, connector_pose(p_g, R, T_co_g), atol=1e-15)
 
 
 def test_root_in_gripper_frame() -> None:

@@ -394,13 +394,12 @@ def check_grasp(
             # way round: both share one entry, computed with x_g given the width key's sign.
             R_key = R if sign > 0.0 else R * _SWAP
             count_key = (p.tobytes(), R_key.tobytes(), opening)
-            counts = cache.finger_counts.get(count_key)  # type: ignore[assignment]
-            if counts is None:
-                counts = cache.finger_counts[count_key] = _finger_counts(
+            shared = cache.finger_counts.get(count_key)
+            if shared is None:
+                shared = cache.finger_counts[count_key] = _finger_counts(
                     obstacles, R_key, p, opening, fingers, back
                 )
-            if sign < 0.0:
-                counts = (counts[1], counts[0])
+            counts = shared if sign > 0.0 else (shared[1], shared[0])
         for count in counts:  # the +x_g finger first
             if count > 3:
                 return GraspCheck(
@@ -429,8 +428,6 @@ def _finger_counts(
     half_slab = fingers.width_m / 2.0 + _NEIGHBOUR_MARGIN_M + 1e-9
     slab = np.abs(obstacles @ y_axis - float(p @ y_axis)) <= half_slab
     near = np.compress(slab, obstacles, axis=0) - p  # = obstacles[slab], faster for rows
-    if near.shape[0] <= 3:  # more than 3 points in one box are needed to reject
-        return 0, 0
     local_obs = near @ R
     counts = []
     for centre, half in _finger_boxes(opening_m, fingers, back_m=back_m):

@@ -89,13 +89,15 @@ def placement_rotations(
 def connector_pose(p_g_star: ArrayLike, R_base_g: ArrayLike, T_co_g: ArrayLike) -> NDArray[np.float64]:
     """The flange pose for a gripper orientation at the placement point (paper eq. 3).
 
-    ``R_base_co = R_base_g · R_co_gᵀ`` and ``p_base_co = p_g* − R_base_co · t_co_g``.
+    ``R_base_co = R_base_g · R_co_gᵀ`` and ``p_base_co = p_g* − R_base_co · t_co_g``. ``R_base_g``
+    may be a stack (N, 3, 3) of orientations: then the result is (N, 4, 4).
     """
     T_cg = np.asarray(T_co_g, dtype=np.float64)
     R_base_co = np.asarray(R_base_g, dtype=np.float64) @ T_cg[:3, :3].T
-    T = np.eye(4)
-    T[:3, :3] = R_base_co
-    T[:3, 3] = np.asarray(p_g_star, dtype=np.float64) - R_base_co @ T_cg[:3, 3]
+    T = np.zeros((*R_base_co.shape[:-2], 4, 4))
+    T[..., :3, :3] = R_base_co
+    T[..., :3, 3] = np.asarray(p_g_star, dtype=np.float64) - R_base_co @ T_cg[:3, 3]
+    T[..., 3, 3] = 1.0
     return T
 
 

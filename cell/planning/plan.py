@@ -520,13 +520,8 @@ class Planner:
         # are solved at once; a pose the batch leaves undecided or unreachable is solved alone
         # (which also words the reason).
         rotations = list(placement_rotations(R_taught_g, n_g, planning.place_yaws_deg))
-        R_all = np.array([R for _, R in rotations])
-        T_co4 = np.empty((len(rotations), 4, 4))
-        T_co4[:, :3, :3] = R_all @ self.model.T_g_co[:3, :3]
-        T_co4[:, :3, 3] = R_all @ self.model.T_g_co[:3, 3] + (
-            p_g_star + np.array([0.0, 0.0, planning.place_approach_height_m])
-        )
-        T_co4[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        p_g4 = p_g_star + np.array([0.0, 0.0, planning.place_approach_height_m])
+        T_co4 = connector_pose(p_g4, np.array([R for _, R in rotations]), self.model.T_co_g)
         batch = ik_nearest_batch(self.model, T_co4, wp1.q, branch=branch1 if branch1 >= 0 else None)
         ranked: list[tuple[float, float, NDArray[np.float64]]] = []  # (cost s, yaw deg, R_base_g)
         last_reject: _Reject | None = None
