@@ -194,11 +194,12 @@ def test_dashboard_explains_refusals_and_reconnects_after_a_restart(tmp_path: Pa
         page.click("#teach-new")
         expect(message).to_contain_text("h9")
         log_in(page, VIEWER, "viewer")
+        # A log-in restarts the streams: the page is not "Live" until the new ones are open.
+        expect(page.locator("#conn")).to_have_text("Live")
         last = srv.service.events.last_seq
         wait_for(lambda: page.evaluate("window.rogcell.state.lastSeq") == last, 10, "events seen")
         seq_before = last
-    # The server's sockets close as it stops; a loaded machine may take a while to tell the page.
-    expect(page.locator("#conn")).to_contain_text("Connection lost", timeout=20_000)
+    expect(page.locator("#conn")).to_contain_text("Connection lost", timeout=10_000)
     expect(page.locator("#conn")).to_contain_text("reconnecting in")
     with local_server(cfg, port) as srv:
         expect(page.locator("#conn")).to_have_text("Live", timeout=30_000)
@@ -211,6 +212,30 @@ def test_dashboard_explains_refusals_and_reconnects_after_a_restart(tmp_path: Pa
         # event and the new one's "started" were replayed), nothing repeated.
         after = [s for s in seqs if s > seq_before]
         assert after == list(range(seq_before + 1, last + 1))
+
+
+def test_a_log_in_while_the_service_is_down_retries_until_it_is_back(tmp_path: Path, page: Any) -> None:
+    # A log-in restarts the page's streams; one that finds the service gone (it restarted in
+    # between) keeps trying rather than leaving the page without streams.
+    cfg = make_config(tmp_path)
+    port = free_port()
+    with local_server(cfg, port) as srv:
+        page.goto(srv.url + "/")
+        log_in(page, VIEWER, "viewer")
+        expect(page.locator("#conn")).to_have_text("Live")
+    expect(page.locator("#conn")).to_contain_text("Connection lost", timeout=10_000)
+    page.evaluate("window.rogcell.start()")  # what a log-in does once the token is known
+    conn = page.locator("#conn")
+    expect(conn).to_contain_text("Not connected: the service is not reachable")
+    expect(conn).to_contain_text("retrying in")
+    assert page.evaluate("Object.keys(window.rogcell.state.streams).length") == 0
+    with local_server(cfg, port) as srv:
+        expect(conn).to_have_text("Live", timeout=30_000)
+        expect(page.locator("#cell-state")).to_have_text("Stopped")
+        # One pair of streams, not one per try.
+        # One status stream, not one per try.
+        time.sleep(1.0)
+        assert srv.service.status.client_count == 1
 
 
 def test_scene_page_shows_the_cloud_normal_and_waypoints(tmp_path: Path, page: Any) -> None:

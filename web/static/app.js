@@ -183,8 +183,7 @@ function logout() {
   state.picks = [];
   renderPicks();
   saveTokens();
-  for (const s of Object.values(state.streams)) s.close();
-  state.streams = {};
+  stopStreams();
   renderRoles();
   setConnection("Not connected", false);
 }
@@ -653,16 +652,49 @@ function onEvent(m) {
   }
 }
 
-async function start() {
+// One start at a time: a log-in while an earlier start still waits on the service replaces it
+// (``generation``), so no stale start installs streams and none is left with the page showing
+// "Live" over closed streams. A start that cannot reach the service tries again, backing off as
+// the streams do.
+const starting = { generation: 0, timer: null, delay: BACKOFF_MIN_MS };
+
+function stopStreams() {
+  starting.generation += 1;
+  clearTimeout(starting.timer);
   for (const s of Object.values(state.streams)) s.close();
+  state.streams = {};
+}
+
+async function start() {
+  stopStreams();
+  const generation = starting.generation;
+  const current = () => generation === starting.generation;
+  setConnection("Connecting…", false);
   await openSession(anyToken());
-  const c = await refreshCell();
-  if (!c) return;
+  if (!current()) return;
+  let c;
+  try {
+    c = await api("GET", "/cell");
+  } catch (err) {
+    if (!current()) return;
+    if (err.status === 401 || err.status === 403) {
+      setConnection(`Not connected: ${describeProblem("reading the cell", err)}`, false);
+      return;
+    }
+    const wait = starting.delay;
+    starting.delay = Math.min(starting.delay * 2, BACKOFF_MAX_MS);
+    setConnection(`Not connected: ${err.message}; retrying in ${(wait / 1000).toFixed(1)} s`, false);
+    starting.timer = setTimeout(() => { if (current()) start(); }, wait);
+    return;
+  }
+  starting.delay = BACKOFF_MIN_MS;
+  renderCell(c);
   if (!state.started) {
     state.lastSeq = Math.max(0, c.last_seq - 200); // replay the recent picks once
     state.started = true;
   }
   await Promise.all([refreshJobs(), refreshHolders(), refreshScene(), refreshCharts(), refreshObservation()]);
+  if (!current()) return;
   state.streams = {
     status: new Stream("status", () => wsUrl("/ws/status", {}), onStatus),
     events: new Stream("events", () => wsUrl("/ws/events", { after_seq: String(state.lastSeq) }), onEvent),
@@ -708,4 +740,4 @@ document.addEventListener("DOMContentLoaded", async () => {
   if (anyToken()) start();
 });
 
-window.rogcell = { state, sendCommand, refreshCell, refreshCharts, showPick };
+window.rogcell = { state, start, sendCommand, refreshCell, refreshCharts, showPick };
