@@ -35,7 +35,7 @@ from typing import Any, Literal
 from rog_cell.assembly import SceneSpec, SimCell, build_sim_cell, make_scene
 from rog_cell.cell.config import CellConfig
 from rog_cell.cell.jobs import JobSpec, JobStatus
-from rog_cell.cell.packml import Command, State
+from rog_cell.cell.packml import ACTING_STATES, Command, State
 from rog_cell.cell.records import PickOutcome, PickRecord
 
 __all__ = ["Case", "TrialSummary", "run_trials", "with_overrides", "clutter_counts"]
@@ -253,6 +253,9 @@ async def _run_job(
     """Submit one job and run it to its end (or until the cell starves or aborts); with
     ``clear_table`` a clear-the-table job (``count`` bounds its placements)."""
     ctl = cell.controller
+    # The previous job's end may still be on its way (Completing after the queue ran empty): a job
+    # submitted then would find the cell Complete a moment later, never started. Wait it out.
+    await _wait(lambda: ctl.state not in ACTING_STATES, 30.0)
     if ctl.state in (State.STOPPED, State.COMPLETE):
         await ctl.command(Command.RESET)
         await _wait(lambda: ctl.state is State.IDLE, 30.0)
