@@ -176,50 +176,75 @@ def _intersect_produce(
     return t_best, part, q, n_obj
 
 
+_BOX_SIGNS: Final = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+"""The eight corners of a unit box, as signs of its half extents."""
+
+
+def _fixture_pixel_boxes(
+    fixtures: tuple[Fixture, ...], T_ca_base: NDArray[np.float64], intrinsics: Intrinsics
+) -> list[tuple[int, int, int, int] | None]:
+    """Per fixture, the pixel box ``(v0, v1, u0, u1)`` (half-open) that its eight corners project
+    to (the whole image when a corner is behind the camera), or ``None`` when it is out of view.
+    All fixtures' corners are projected in one batch: most of the cell's boxes are out of view of
+    any one frame, and deciding that costs no per-box work."""
+    if not fixtures:
+        return []
+    R = np.stack([f.T_base_box[:3, :3] for f in fixtures])  # (F, 3, 3)
+    c = np.stack([f.T_base_box[:3, 3] for f in fixtures])  # (F, 3)
+    h = np.stack([f.half_m for f in fixtures])  # (F, 3)
+    corners = c[:, None, :] + np.einsum("fij,fkj->fki", R, _BOX_SIGNS[None, :, :] * h[:, None, :])
+    pc = corners @ T_ca_base[:3, :3].T + T_ca_base[:3, 3]  # (F, 8, 3) in ``ca``
+    k = intrinsics
+    z = pc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        us = k.fx * pc[..., 0] / z + k.cx
+        vs = k.fy * pc[..., 1] / z + k.cy
+    out: list[tuple[int, int, int, int] | None] = []
+    for i in range(len(fixtures)):
+        if np.all(z[i] <= 1e-4):
+            out.append(None)
+        elif np.any(z[i] <= 1e-4):
+            out.append((0, k.height, 0, k.width))
+        else:
+            u0, u1 = max(int(np.floor(us[i].min())), 0), min(int(np.ceil(us[i].max())) + 1, k.width)
+            v0, v1 = max(int(np.floor(vs[i].min())), 0), min(int(np.ceil(vs[i].max())) + 1, k.height)
+            out.append((v0, v1, u0, u1) if u0 < u1 and v0 < v1 else None)
+    return out
+
+
 def _cast_fixture(
     fixture: Fixture,
+    box: tuple[int, int, int, int],
     o_base: NDArray[np.float64],
     d_base: NDArray[np.float64],
-    T_ca_base: NDArray[np.float64],
-    intrinsics: Intrinsics,
     depth: NDArray[np.float64],
     part: NDArray[np.uint8],
     p_local: NDArray[np.float64],
     n_base: NDArray[np.float64],
 ) -> None:
-    """Rays against one box (slabs in its own axes), inside the pixel box of its corners; where it
-    is nearer, it is what the pixel sees (the buffers are updated in place)."""
+    """Rays against one box (slabs in its own axes), inside its pixel ``box``; where it is
+    nearer, it is what the pixel sees (the buffers are updated in place)."""
     R, c, h = fixture.T_base_box[:3, :3], fixture.T_base_box[:3, 3], fixture.half_m
-    corners = np.array(
-        [c + R @ (h * np.array([sx, sy, sz])) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
-    )
-    pc = corners @ T_ca_base[:3, :3].T + T_ca_base[:3, 3]
-    H, W = depth.shape
-    if np.all(pc[:, 2] <= 1e-4):
-        return
-    if np.any(pc[:, 2] <= 1e-4):
-        v0, v1, u0, u1 = 0, H, 0, W
-    else:
-        us = intrinsics.fx * pc[:, 0] / pc[:, 2] + intrinsics.cx
-        vs = intrinsics.fy * pc[:, 1] / pc[:, 2] + intrinsics.cy
-        u0, u1 = max(int(np.floor(us.min())), 0), min(int(np.ceil(us.max())) + 1, W)
-        v0, v1 = max(int(np.floor(vs.min())), 0), min(int(np.ceil(vs.max())) + 1, H)
-        if u0 >= u1 or v0 >= v1:
-            return
+    v0, v1, u0, u1 = box
     d = d_base[v0:v1, u0:u1] @ R  # the rays in the box's axes
     o = R.T @ (o_base - c)
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / d
         t1 = (-h - o) * inv
         t2 = (h - o) * inv
-    t_near = np.nanmax(np.minimum(t1, t2), axis=-1)
-    t_far = np.nanmin(np.maximum(t1, t2), axis=-1)
+    entry = np.minimum(t1, t2)
+    exit_ = np.maximum(t1, t2)
+    # The latest entry and the earliest exit over the three slabs; ``fmax``/``fmin`` skip the NaN
+    # of a ray parallel to a slab that starts on its plane, as ``nanmax``/``nanmin`` would (three
+    # element-wise passes instead of a reduction along a length-3 axis, which is far slower).
+    t_near = np.fmax(np.fmax(entry[..., 0], entry[..., 1]), entry[..., 2])
+    t_far = np.fmin(np.fmin(exit_[..., 0], exit_[..., 1]), exit_[..., 2])
     hit = (t_near <= t_far) & (t_near > 1e-6) & (t_near < depth[v0:v1, u0:u1])
     if not np.any(hit):
         return
     t = t_near[hit]
     # The face hit: the axis whose entry slab is the latest.
-    axis = np.argmax(np.minimum(t1, t2)[hit], axis=-1)
+    axis = np.argmax(entry[hit], axis=-1)
     sign = -np.sign(d[hit][np.arange(axis.size), axis])
     n_box = np.zeros((axis.size, 3))
     n_box[np.arange(axis.size), axis] = sign
@@ -246,7 +271,7 @@ def raycast(scene: Scene, T_base_ca: NDArray[np.float64], intrinsics: Intrinsics
     T_ca_base[:3, :3], T_ca_base[:3, 3] = R_base_ca.T, -R_base_ca.T @ o_base
     d_ca = pixel_rays(intrinsics)
     H, W = intrinsics.height, intrinsics.width
-    d_base = d_ca @ R_base_ca.T
+    d_base = (d_ca.reshape(-1, 3) @ R_base_ca.T).reshape(H, W, 3)  # one (HW, 3) product: faster
 
     # Table plane z_base = h.
     h = scene.table.height_m
@@ -256,7 +281,12 @@ def raycast(scene: Scene, T_base_ca: NDArray[np.float64], intrinsics: Intrinsics
     table_hit = np.isfinite(t_table) & (t_table > 0)
     depth = np.where(table_hit, t_table, np.inf)
     part = np.where(table_hit, Part.TABLE, Part.NONE).astype(np.uint8)
-    p_local = o_base + np.where(table_hit, t_table, 0.0)[..., None] * d_base
+    # o + t·d per coordinate: a broadcast over a last axis of length 3 is several times slower.
+    t_hit = np.where(table_hit, t_table, 0.0)
+    p_local = np.empty((H, W, 3))
+    for i in range(3):
+        np.multiply(d_base[..., i], t_hit, out=p_local[..., i])
+        p_local[..., i] += o_base[i]
     n_base = np.zeros((H, W, 3))
     n_base[..., 2] = np.where(table_hit, 1.0 if o_base[2] >= h else -1.0, 0.0)
     instance = np.zeros((H, W), dtype=np.int16)
@@ -274,8 +304,10 @@ def raycast(scene: Scene, T_base_ca: NDArray[np.float64], intrinsics: Intrinsics
             n_base[on_board] = -board.T_base_board[:3, 2]
 
     # The cell's fixed boxes (cradles, cups), nearer than what is behind them.
-    for fixture in scene.fixtures:
-        _cast_fixture(fixture, o_base, d_base, T_ca_base, intrinsics, depth, part, p_local, n_base)
+    fixture_boxes = _fixture_pixel_boxes(scene.fixtures, T_ca_base, intrinsics)
+    for fixture, fixture_box in zip(scene.fixtures, fixture_boxes, strict=True):
+        if fixture_box is not None:
+            _cast_fixture(fixture, fixture_box, o_base, d_base, depth, part, p_local, n_base)
 
     boxes: list[tuple[int, int, int, int] | None] = []
     for idx, p in enumerate(scene.produce, start=1):
