@@ -1,7 +1,9 @@
 """Fault benchmark: the running service under kill -9, a full disk, a locked database and API load.
 
 Everything runs against real ``rog-cell serve`` processes on loopback (temporary databases), the
-simulated cell at the default configuration (built-in segmenter) unless stated:
+simulated cell at the default configuration (built-in segmenter) unless stated; parts 1 and 2 run
+on the kinematic world (``RECOVERY_WORLD``: they judge the stored records and the way back, not
+the picking):
 
 1. **kill -9 in every pick phase** (``--kill-scale`` time scale, so each phase can be caught): the
    service is killed the moment the event stream shows the running attempt entering the phase,
@@ -66,6 +68,13 @@ PHASES = (
 PLACED_FROM = PHASES.index("release")
 
 
+RECOVERY_WORLD = {"ROG_CELL_SIM__WORLD": "kinematic"}
+"""The kill and full-disk parts judge what is stored and whether the cell comes back, not the
+picking: they run on the kinematic world (one grasp per pick, and the job after the recovery is one
+the cell can place), as ``tests/test_faults.py`` does. The lock and API parts keep the default
+(physical) world."""
+
+
 def _get(service: sl.Service, path: str) -> Any:
     r = httpx.get(f"{service.url}{sl.API}{path}", headers=sl.headers(sl.VIEWER), timeout=10)
     r.raise_for_status()
@@ -105,8 +114,11 @@ def _intact(job: dict[str, Any], phase: str) -> tuple[bool, str]:
         return False, "no record"
     last = picks[-1]
     phases = [p["phase"] for p in last["phases"]]
+    # A re-look at wp1 moves to a corrected wp1 (approach again) and the holder look is taken only
+    # when the cups are in view: both are optional steps of a pick (as tests/test_faults.py counts).
+    steps = [p for i, p in enumerate(phases) if p != "look" and (i == 0 or p != phases[i - 1])]
     wanted = list(PHASES[: PHASES.index(phase) + 1])
-    if phases not in (wanted, wanted[:-1]):
+    if steps not in (wanted, wanted[:-1]):
         return False, f"phases {phases}"
     released = "release" in phases
     if last["placed"] != released or (last["outcome"] == "placed") != released:
@@ -118,7 +130,11 @@ def _intact(job: dict[str, Any], phase: str) -> tuple[bool, str]:
 
 
 def bench_kills(tmp: Path, scale: float) -> dict[str, Any]:
-    overrides = {"ROG_CELL_ROBOT__TIME_SCALE": str(scale), "ROG_CELL_VIEWER__ENABLED": "false"}
+    overrides = {
+        "ROG_CELL_ROBOT__TIME_SCALE": str(scale),
+        "ROG_CELL_VIEWER__ENABLED": "false",
+        **RECOVERY_WORLD,
+    }
     port = sl.free_port()
     service = sl.start(tmp, port=port, **overrides)
     tried: list[str] = []
@@ -183,7 +199,8 @@ def bench_db_full(tmp: Path) -> dict[str, Any]:
     if not _mount(disk, 32):
         return {"recovered": None, "note": "needs root and tmpfs to fill a real disk"}
     try:
-        with sl.running(tmp, db_path=disk / "cell.db", ROG_CELL_VIEWER__ENABLED="false") as service:
+        env = {"ROG_CELL_VIEWER__ENABLED": "false", **RECOVERY_WORLD}
+        with sl.running(tmp, db_path=disk / "cell.db", **env) as service:
             sl.run_cell(service, count=1000)
             sl.wait(lambda: _get(service, "/cell")["phase"] is not None, 60, "a pick under way")
             filler = _fill(disk)

@@ -902,7 +902,9 @@ class CellController:
             runner = self._runner()
             record = PickRecord(job_id=job.id, attempt=job.attempts + 1, started_at=time.time())
             self._current_record = record
-            self._progress(record)  # the attempt exists before anything moves
+            # The attempt exists, durably, before anything happens: a crash while observing (no
+            # motion yet, so no motion's checkpoint) still leaves its record.
+            await self._checkpoint()
             produce = None if job.spec.produce == "any" else job.spec.produce
             try:
                 await runner.run(

@@ -1081,15 +1081,16 @@ class PickRunner:
                     record.reason = f"slipped out on the lift (width {state.width_m * 1000:.1f} mm)"
                     return None
             elif seg.phase == "place":
-                self._begin(record, PickPhase.RELEASE)
                 if plan.site == "cup":
-                    # The release is recorded before the gripper opens: after a crash from here
-                    # on the produce counts as placed and is never placed a second time.
+                    # The release is recorded before the gripper opens, together with its phase
+                    # (one write holds both): after a crash from here on the produce counts as
+                    # placed and is never placed a second time.
                     record.placed = True
                     progress.released = True
-                    if self._checkpoint is not None:
-                        with ctx.compute():
-                            await self._checkpoint()
+                self._begin(record, PickPhase.RELEASE)
+                if plan.site == "cup" and self._checkpoint is not None:
+                    with ctx.compute():
+                        await self._checkpoint()
                 # Wider than what the fingers hold (the plan's width is an estimate from a view).
                 margin = ctx.config.planning.fingers.preshape_margin_m
                 await ctx.gripper.open(width_m=min(ctx.gripper.stroke_m, max(opening, held_width + margin)))

@@ -376,3 +376,35 @@ def test_a_produce_whose_root_cannot_be_measured_is_skipped_for_the_next(
             assert "root points" in str(record.reason) and record.perception["status"] == "too_few_points"
 
     asyncio.run(scenario())
+
+
+def test_the_attempt_is_durable_before_it_observes_and_every_write_of_the_release_says_placed() -> None:
+    """What a crash could leave in the store: the attempt is made durable before its first phase
+    (a crash while observing, before any motion's checkpoint, still finds it), and no write shows
+    the release phase without the placement it stands for."""
+
+    async def scenario() -> tuple[list[tuple[list[str], bool]], list[list[str]]]:
+        cell = make_cell(complete_when_idle=True)
+        ctl = cell.controller
+        writes: list[tuple[list[str], bool]] = []
+        durable_at: list[list[str]] = []  # the attempt's phases at each wait for the store
+        ctl.progress_listeners.append(lambda r: writes.append(([p.phase.value for p in r.phases], r.placed)))
+
+        async def durable() -> None:
+            record = ctl._current_record
+            if record is not None:
+                durable_at.append([p.phase.value for p in record.phases])
+
+        ctl.durable = durable
+        await ready(cell)
+        job = await ctl.submit(JobSpec(produce="tomato", holder="h1", count=1))
+        await ctl.command(Command.START)
+        await wait_for(lambda: ctl.state is State.COMPLETE)
+        await cell.close()
+        assert cell.jobs.get(job.id).status is JobStatus.SUCCEEDED
+        return writes, durable_at
+
+    writes, durable_at = asyncio.run(scenario())
+    assert durable_at and durable_at[0] == []  # durable before "observe" began
+    released = [placed for phases, placed in writes if "release" in phases]
+    assert released and all(released)
