@@ -1081,14 +1081,15 @@ class PickRunner:
                     record.reason = f"slipped out on the lift (width {state.width_m * 1000:.1f} mm)"
                     return None
             elif seg.phase == "place":
-                if plan.site == "cup":
+                into_cup = plan.site == "cup"
+                if into_cup:
                     # The release is recorded before the gripper opens, together with its phase
                     # (one write holds both): after a crash from here on the produce counts as
                     # placed and is never placed a second time.
                     record.placed = True
                     progress.released = True
                 self._begin(record, PickPhase.RELEASE)
-                if plan.site == "cup" and self._checkpoint is not None:
+                if into_cup and self._checkpoint is not None:
                     with ctx.compute():
                         await self._checkpoint()
                 # Wider than what the fingers hold (the plan's width is an estimate from a view).

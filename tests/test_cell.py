@@ -50,16 +50,24 @@ async def ready(cell: SimCell) -> None:
     await wait_for(lambda: cell.controller.state is State.IDLE)
 
 
+async def run_one_tomato_job(cell: SimCell) -> str:
+    """Start ``cell`` (made with ``complete_when_idle``), run one one-tomato job until the cell is
+    Complete, close it; returns the job's id."""
+    ctl = cell.controller
+    await ready(cell)
+    job = await ctl.submit(JobSpec(produce="tomato", holder="h1", count=1))
+    await ctl.command(Command.START)
+    await wait_for(lambda: ctl.state is State.COMPLETE)
+    await cell.close()
+    return job.id
+
+
 def test_seeded_job_places_produce_root_down() -> None:
     async def scenario() -> None:
         cell = make_cell(complete_when_idle=True)
         ctl = cell.controller
-        await ready(cell)
-        job = await ctl.submit(JobSpec(produce="tomato", holder="h1", count=1))
-        await ctl.command(Command.START)
-        await wait_for(lambda: ctl.state is State.COMPLETE)
-        await cell.close()
-        assert cell.jobs.get(job.id).status is JobStatus.SUCCEEDED
+        job_id = await run_one_tomato_job(cell)
+        assert cell.jobs.get(job_id).status is JobStatus.SUCCEEDED
         record = ctl.records[-1]
         assert record.outcome is PickOutcome.SUCCESS
         assert record.score is not None and record.score["root_down_error_deg"] < 20.0
@@ -391,17 +399,12 @@ def test_the_attempt_is_durable_before_it_observes_and_every_write_of_the_releas
         ctl.progress_listeners.append(lambda r: writes.append(([p.phase.value for p in r.phases], r.placed)))
 
         async def durable() -> None:
-            record = ctl._current_record
-            if record is not None:
-                durable_at.append([p.phase.value for p in record.phases])
+            if writes:  # the attempt as just written (a checkpoint writes, then waits)
+                durable_at.append(writes[-1][0])
 
         ctl.durable = durable
-        await ready(cell)
-        job = await ctl.submit(JobSpec(produce="tomato", holder="h1", count=1))
-        await ctl.command(Command.START)
-        await wait_for(lambda: ctl.state is State.COMPLETE)
-        await cell.close()
-        assert cell.jobs.get(job.id).status is JobStatus.SUCCEEDED
+        job_id = await run_one_tomato_job(cell)
+        assert cell.jobs.get(job_id).status is JobStatus.SUCCEEDED
         return writes, durable_at
 
     writes, durable_at = asyncio.run(scenario())

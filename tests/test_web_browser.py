@@ -232,7 +232,6 @@ def test_a_log_in_while_the_service_is_down_retries_until_it_is_back(tmp_path: P
     with local_server(cfg, port) as srv:
         expect(conn).to_have_text("Live", timeout=30_000)
         expect(page.locator("#cell-state")).to_have_text("Stopped")
-        # One pair of streams, not one per try.
         # One status stream, not one per try.
         time.sleep(1.0)
         assert srv.service.status.client_count == 1
