@@ -183,7 +183,8 @@ class TestJobsRunAndAreRecorded:
         assert job["status"] == "queued" and job["external_ref"] == "mes-42"
         assert r.headers["location"] == f"/jobs/{job['id']}"
         done = srv.wait_job(job["id"])
-        assert done["status"] == "succeeded", done
+        why = (done["reason"], [(p["outcome"], p["reason"]) for p in done["picks"]])
+        assert done["status"] == "succeeded", why
         assert done["succeeded"] == 1 and done["remaining"] == 0
         assert [p["outcome"] for p in done["picks"]] == ["success"]
         pick = done["picks"][0]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 import numpy as np
 import pytest
@@ -156,6 +157,9 @@ class _Fingers:
         moving = abs(w0 - self.goal) > 1e-9 and not (self.object_m is not None and w0 <= self.object_m)
         return self.speed if moving else 0.0
 
+    def finger_time(self) -> float:
+        return self.clock.now()
+
 
 @pytest.mark.parametrize("timing", ["tool_port", "modbus"])
 def test_gripper_actions_take_the_real_gripper_time(timing: str) -> None:
@@ -229,5 +233,129 @@ def test_stop_takes_effect_within_one_control_period() -> None:
         # Had it kept following the plan, the speed would still be rising there.
         planned = float(np.linalg.norm(traj.at_time(t_stop - states[0].time_s + 2 * period).qd))
         assert planned > float(np.linalg.norm(traj.at_time(t_stop - states[0].time_s).qd))
+
+    asyncio.run(scenario())
+
+
+# -- a stalled host is not device time ---------------------------------------------------------
+#
+# A garbage collection or a busy machine can hold the event loop for a few hundred ms; at a time
+# scale of 30 the simulated clock runs on for seconds meanwhile, with nothing simulated. The
+# devices' timeouts must not count that as time the device had.
+
+
+class _StallingFingers(_Fingers):
+    """Fingers whose first close stalls the host (the event loop) for ``stall_s`` wall seconds."""
+
+    def __init__(self, clock: SimClock, object_m: float | None, stall_s: float) -> None:
+        super().__init__(clock, object_m)
+        self.stall_s = stall_s
+
+    def command_fingers(self, width_m: float, speed_m_s: float, force_n: float) -> None:
+        super().command_fingers(width_m, speed_m_s, force_n)
+        if width_m < self.start and self.stall_s > 0.0:
+            asyncio.get_running_loop().call_soon(time.sleep, self.stall_s)
+            self.stall_s = 0.0
+
+
+class _SteppedFingers(_Fingers):
+    """Fingers of a stepped world: their state stands at the last :meth:`step` (behind the clock),
+    and they have not started to move before the first step after a command."""
+
+    def __init__(self, clock: SimClock, object_m: float | None) -> None:
+        super().__init__(clock, object_m)
+        self.t = clock.now()
+
+    def step(self) -> None:
+        self.t = self.clock.now()
+
+    def command_fingers(self, width_m: float, speed_m_s: float, force_n: float) -> None:
+        self.start, self.t0 = self.finger_width(), self.t
+        self.goal, self.speed = width_m, speed_m_s
+
+    def finger_width(self) -> float:
+        span = self.goal - self.start
+        travel = min(abs(span), self.speed * (self.t - self.t0))
+        w = self.start + math.copysign(travel, span)
+        return max(w, self.object_m) if span < 0 and self.object_m is not None else w
+
+    def finger_speed(self) -> float:
+        if self.t <= self.t0:
+            return 0.0
+        return super().finger_speed()
+
+    def finger_time(self) -> float:
+        return self.t
+
+
+def test_a_host_stall_during_a_close_is_not_a_gripper_timeout() -> None:
+    async def scenario() -> None:
+        clock = SimClock(30.0)
+        fingers = _StallingFingers(clock, 0.042, stall_s=0.3)  # 9 s of the clock, timeout 5 s
+        gripper = SimGripper(GripperSimConfig(kind="sim", timing="modbus"), clock, fingers)
+        t0 = clock.now()
+        outcome = await gripper.grasp(timeout_s=5.0)
+        assert clock.now() - t0 > 5.0  # the clock did run past the timeout
+        assert outcome.holding and outcome.width_m == pytest.approx(0.042)
+
+    asyncio.run(scenario())
+
+
+def test_the_gripper_judges_blocking_on_the_worlds_time_not_the_clocks() -> None:
+    """A world stepped every 10 ms of wall time (300 ms of the clock) shows fingers standing still
+    between its steps; that is not an object blocking them."""
+
+    async def scenario() -> None:
+        clock = SimClock(30.0)
+        fingers = _SteppedFingers(clock, 0.042)
+
+        async def world() -> None:
+            while True:
+                await asyncio.sleep(0.010)
+                fingers.step()
+
+        stepping = asyncio.create_task(world())
+        try:
+            gripper = SimGripper(GripperSimConfig(kind="sim", timing="modbus"), clock, fingers)
+            outcome = await gripper.grasp()
+            assert outcome.holding and outcome.width_m == pytest.approx(0.042)
+            fingers.object_m = None
+            state = await gripper.open()
+            assert state.width_m == pytest.approx(0.05)
+        finally:
+            stepping.cancel()
+
+    asyncio.run(scenario())
+
+
+def test_a_host_stall_while_braking_is_not_a_stop_timeout() -> None:
+    async def scenario() -> None:
+        robot = make_robot(time_scale=10.0)
+        await robot.start()
+        traj = plan_joint_motion(HOME, GOAL, limits())
+        run = asyncio.create_task(robot.execute(traj, timeout_s=60))
+        while robot.state().time_s < 0.3 * traj.duration:
+            await asyncio.sleep(0.001)
+        assert robot.is_moving()
+        asyncio.get_running_loop().call_later(0.001, time.sleep, 0.3)  # 3 s of the clock; stop allows 1 s
+        await robot.stop(timeout_s=1.0)
+        assert not robot.is_moving()
+        assert not (await run).completed
+        await robot.close()
+
+    asyncio.run(scenario())
+
+
+def test_a_host_stall_at_the_end_of_a_motion_is_not_a_motion_timeout() -> None:
+    async def scenario() -> None:
+        robot = make_robot(time_scale=30.0)
+        await robot.start()
+        traj = plan_joint_motion(HOME, GOAL, limits())
+        # The loop is held from before the motion ends until well past its timeout.
+        stall = traj.duration / 30.0 + 0.15
+        asyncio.get_running_loop().call_later(0.005, time.sleep, stall)
+        outcome = await robot.execute(traj, timeout_s=traj.duration + 1.0)
+        assert outcome.completed and np.allclose(robot.state().q, GOAL)
+        await robot.close()
 
     asyncio.run(scenario())

@@ -38,6 +38,10 @@ _ARRIVED_M: Final = 0.0003
 _STILL_M_S: Final = 0.002
 _BLOCKED_FOR_S: Final = 0.02
 """Fingers slower than ``_STILL_M_S`` for this long short of the goal are blocked by an object."""
+_MAX_POLL_GAP_S: Final = 0.25
+"""The most device time one poll counts toward a timeout, s: a host stall (a garbage collection,
+a busy machine) lets a scaled clock leap seconds while nothing polled the fingers, and is not
+time the gripper had to finish."""
 
 
 class SimFingers(Protocol):
@@ -53,6 +57,11 @@ class SimFingers(Protocol):
 
     def finger_speed(self) -> float:
         """Rate of change of the opening now, m/s."""
+        ...
+
+    def finger_time(self) -> float:
+        """The simulated time the fingers' state belongs to, s (the cell clock's timebase; a
+        stepped world lags the clock until its next step)."""
         ...
 
 
@@ -124,23 +133,30 @@ class SimGripper:
             await self._clock.sleep(self._timing.command_latency_s)
             self._check()
             self._fingers.command_fingers(goal_m, speed, force)
-            t_cmd = self._clock.now()
+            # Blocking is judged on the fingers' own time (a stepped world is behind the clock
+            # until its next step), the timeout on the clock, a host stall counted as one poll.
+            t_cmd = self._fingers.finger_time()
+            polled = self._clock.now()
+            waited = min(polled - t0, self._timing.command_latency_s + _MAX_POLL_GAP_S)
             still_since: float | None = None
             while not self._stop_requested:
                 width = self._fingers.finger_width()
                 if abs(width - goal_m) <= _ARRIVED_M:
                     break
-                now = self._clock.now()
+                seen = self._fingers.finger_time()
                 # Still short of the goal for a while (the fingers have had time to start): an
                 # object blocks them.
-                if abs(self._fingers.finger_speed()) < _STILL_M_S and now - t_cmd >= _BLOCKED_FOR_S:
+                if abs(self._fingers.finger_speed()) < _STILL_M_S and seen - t_cmd >= _BLOCKED_FOR_S:
                     if still_since is None:
-                        still_since = now
-                    elif now - still_since >= _BLOCKED_FOR_S:
+                        still_since = seen
+                    elif seen - still_since >= _BLOCKED_FOR_S:
                         break
                 else:
                     still_since = None
-                if now - t0 > timeout_s:
+                now = self._clock.now()
+                waited += min(now - polled, _MAX_POLL_GAP_S)
+                polled = now
+                if waited > timeout_s:
                     raise DeviceTimeout(f"gripper move did not finish within {timeout_s} s", device="gripper")
                 await self._clock.sleep(_POLL_S)
             if self._fault is not None:

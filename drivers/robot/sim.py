@@ -154,6 +154,10 @@ class SimRobot:
         while not done.done():
             remaining = deadline - self._clock.now()
             if remaining <= 0.0:
+                # A stalled host lets the clock run past periods nobody played: play them first.
+                self._catch_up()
+                if done.done():
+                    break
                 self._begin_brake()
                 raise DeviceTimeout(f"motion did not finish within {timeout_s} s", device="robot")
             await asyncio.wait({done}, timeout=self._clock.wall_period(remaining))
@@ -167,6 +171,9 @@ class SimRobot:
         deadline = self._clock.now() + timeout_s
         while self.is_moving() and self._fault is None:
             if self._clock.now() > deadline:
+                self._catch_up()
+                if not self.is_moving():
+                    break
                 raise DeviceTimeout(f"robot did not stop within {timeout_s} s", device="robot")
             await self._clock.sleep(1.0 / self._cfg.state_rate_hz)
 
@@ -273,6 +280,15 @@ class SimRobot:
         if self._on_state is not None:
             self._on_state(self._last_state)
 
+    def _catch_up(self) -> None:
+        """Play every control period that is due by the clock now (inside ``step_window``)."""
+        sim_period = 1.0 / self._cfg.state_rate_hz
+        now = self._clock.now()
+        with self._step_window():
+            while self._next_tick_s <= now + 1e-9 and not self._closed:
+                self._tick(self._next_tick_s)
+                self._next_tick_s += sim_period
+
     async def _loop(self) -> None:
         sim_period = 1.0 / self._cfg.state_rate_hz
         wall_period = max(self._clock.wall_period(sim_period), 1.0 / _MAX_WALL_TICK_HZ)
@@ -292,11 +308,7 @@ class SimRobot:
                 end_wall = loop.time() + self._clock.wall_period(due - self._clock.now())
                 wake = min(wake, end_wall)
             await asyncio.sleep(max(0.0, wake - loop.time()))
-            now = self._clock.now()
-            with self._step_window():
-                while self._next_tick_s <= now + 1e-9 and not self._closed:
-                    self._tick(self._next_tick_s)
-                    self._next_tick_s += sim_period
+            self._catch_up()
             if wake < next_wall:
                 next_wall = wake
 

@@ -232,6 +232,10 @@ class KinematicWorld:
             self._closing = None
         return w
 
+    def finger_time(self) -> float:
+        """The time the fingers' state belongs to: now (the fingers follow the clock), s."""
+        return self._now()
+
     def finger_speed(self) -> float:
         """Rate of change of the opening now, m/s (0 once blocked or arrived)."""
         now = self._now()

@@ -401,6 +401,10 @@ class PhysicsWorld:
         d = self._data
         return float(sum(d.qpos[a] for a in self._wm.finger_qpos))
 
+    def finger_time(self) -> float:
+        """The time the fingers' state belongs to: the world's (its last step), s."""
+        return self.time
+
     def finger_speed(self) -> float:
         """Rate of change of the opening, m/s."""
         d = self._data
