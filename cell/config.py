@@ -952,7 +952,9 @@ class PhysicsConfig(_Strict):
     pad_friction: tuple[Finite, Finite, Finite] = (0.9, 0.01, 0.001)
     """Finger pads (rubber on skin): sliding, torsional (m), rolling (m)."""
     pad_solref: tuple[Finite, Finite] = (0.004, 1.0)
-    pad_solimp: tuple[Finite, Finite, Finite, Finite, Finite] = (0.95, 0.99, 0.001, 0.5, 2.0)
+    pad_solimp: tuple[Finite, Finite, Finite, Finite, Finite] = (0.99, 0.999, 0.001, 0.5, 2.0)
+    """Finger pads' constraint impedance (MuJoCo solimp): hard enough that a held produce does not
+    creep in the fingers under a steady load (soft friction slides slowly instead of sticking)."""
     robot_friction: tuple[Finite, Finite, Finite] = (0.3, 0.005, 0.0001)
     """Arm links, camera and gripper body (painted metal and plastic)."""
     arm_bandwidth_rad_s: Annotated[float, Field(ge=20.0, le=1000.0)] = 150.0

@@ -18,7 +18,7 @@ from rog_cell.cell.config import CellConfig, load_config
 from rog_cell.cell.kinematics import Fr5Model, fk_flange, ik_nearest, load_fr5_model
 from rog_cell.cell.motion import CartesianLimits, fr5_joint_limits, plan_joint_motion, plan_linear_motion
 from rog_cell.cell.motion.fr5_line_kinematics import Fr5LineKinematics
-from rog_cell.cell.pose import make_transform, rot_x, rot_y, rot_z
+from rog_cell.cell.pose import make_transform, rot_x, rot_y, rot_z, rotation_angle
 from rog_cell.drivers.sim.physics.model import CellLayout
 from rog_cell.drivers.sim.physics.world import PhysicsWorld
 from rog_cell.drivers.sim.scene import Scene, make_onion, make_tomato, random_lighting, random_table
@@ -201,6 +201,34 @@ def test_slip_begins_near_the_coulomb_limit(layout: CellLayout, config: CellConf
     assert slipped_at is not None, "never slipped"
     print(f"slip at {slipped_at:.3f} N, Coulomb limit {coulomb_n:.3f} N")
     assert 0.6 * coulomb_n <= slipped_at <= 1.4 * coulomb_n, (slipped_at, coulomb_n)
+
+
+@pytest.mark.parametrize(("seed", "tilt_rad", "offset_m"), [(4, 1.2, 0.003), (5, 0.3, 0.006)])
+def test_a_produce_held_still_stays_put_in_the_fingers(
+    layout: CellLayout, config: CellConfig, fr5: Fr5Model, seed: int, tilt_rad: float, offset_m: float
+) -> None:
+    """Static friction holds: a tilted tomato gripped off its centre, held up at 15 N for 20 s (an
+    operator's Hold mid-pick), neither turns nor slides in the fingers. (MuJoCo's friction is soft:
+    under a steady load, such as the squeeze of an oblate body gripped off its axis, it creeps;
+    soft pads let these turn 26–42° in the 20 s.)"""
+    t = make_tomato(np.random.default_rng(seed), diameter_m=0.045)
+    tomato = t.with_pose(make_transform(rot_y(tilt_rad), [0.45, -0.05, float(t.semi_axes_m[0]) + 0.001]))
+    world = PhysicsWorld(layout, _scene((tomato,)), q0=config.motion.home_joints_rad)
+    arm = _Arm(world, config, fr5)
+    arm.wait(1.0)  # it comes to rest on the table
+    g = world.produce_pose(0)[:3, 3] + np.array([offset_m, 0.0, 0.0])
+    arm.move_to(_top_down(g + np.array([0.0, 0.0, 0.08])))
+    arm.line_to(_top_down(g))
+    world.command_fingers(0.0, 0.0625, 15.0)
+    arm.wait(1.0)
+    arm.line_to(_top_down(g + np.array([0.0, 0.0, 0.15])))
+    in_hand = np.linalg.inv(world.tcp_pose()) @ world.produce_pose(0)
+    arm.wait(20.0)
+    now = np.linalg.inv(world.tcp_pose()) @ world.produce_pose(0)
+    turned = math.degrees(rotation_angle(in_hand[:3, :3], now[:3, :3]))
+    slid = float(np.linalg.norm(now[:3, 3] - in_hand[:3, 3]))
+    assert world.held_index() == 0
+    assert turned < 5.0 and slid < 0.0005, (turned, slid)
 
 
 def test_a_finger_driven_into_a_neighbour_is_a_collision(
