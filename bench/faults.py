@@ -17,9 +17,10 @@ the picking):
 3. **database locked**: while the cell picks and 20 status clients listen, an outside connection
    holds a write lock for ``--lock-seconds``. Every 100 ms the benchmark asks ``/health/live``,
    ``GET /cell`` and ``POST /jobs``, and every 2 s a Hold and an Unhold. ``lock_freeze_ms_max`` is
-   the longest of: those answers, the longest gap in any status stream beyond one period, and what
-   the lock adds to a Hold or Unhold answer (a Hold answers once the arm has braked to standstill,
-   with or without the lock: the same probes run for 8 s before the lock give that baseline).
+   the longest of: those answers, an Unhold's answer, a Hold's answer less that Hold's own braking
+   (a Hold answers once the arm stands still; the service's ``rog_cell_stop_seconds`` says how long
+   that took), and the longest gap in any status stream beyond one period. The same probes run for
+   8 s before the lock for comparison (``worst_ms_unlocked``).
    Afterwards every event must be stored (``lock.records_lost``).
 4. **API with the cell running**: ``--rate`` job posts per second for ``--seconds`` while the cell
    picks and ``--clients`` status clients listen at 50 Hz (in another process): p99 over all
@@ -243,8 +244,29 @@ def bench_db_full(tmp: Path) -> dict[str, Any]:
         subprocess.run(["umount", "-l", str(disk)], capture_output=True)
 
 
+_HOLD_STOP_SUM = 'rog_cell_stop_seconds_sum{kind="hold"}'
+
+
+async def _hold_stop_s(http: httpx.AsyncClient) -> float:
+    """The service's total time to standstill over every Hold so far, s (its metrics)."""
+    text = (await http.get("/metrics", headers=sl.headers(sl.VIEWER))).text
+    for line in text.splitlines():
+        if line.startswith(_HOLD_STOP_SUM):
+            return float(line.split()[-1])
+    raise RuntimeError(f"{_HOLD_STOP_SUM} is not in the service's metrics")
+
+
 async def _probe_during_lock(service: sl.Service, seconds: float) -> dict[str, list[float]]:
-    out: dict[str, list[float]] = {"live": [], "cell": [], "post_job": [], "hold": [], "unhold": []}
+    """Answer times (ms) of the probes; ``hold_braking`` holds each Hold's own time to standstill
+    (ms, the service's ``rog_cell_stop_seconds``), in the order of ``hold``."""
+    out: dict[str, list[float]] = {
+        "live": [],
+        "cell": [],
+        "post_job": [],
+        "hold": [],
+        "unhold": [],
+        "hold_braking": [],
+    }
     async with httpx.AsyncClient(base_url=service.url + sl.API, timeout=30) as http:
         loop = asyncio.get_running_loop()
         end = loop.time() + seconds
@@ -267,6 +289,7 @@ async def _probe_during_lock(service: sl.Service, seconds: float) -> dict[str, l
                 out[name].append((time.perf_counter() - t0) * 1e3 if r.status_code < 500 else float("inf"))
             if loop.time() >= next_hold:
                 for name in ("hold", "unhold"):
+                    before = await _hold_stop_s(http) if name == "hold" else 0.0
                     t0 = time.perf_counter()
                     r = await http.post(
                         "/cell/commands", json={"command": name}, headers=sl.headers(sl.OPERATOR)
@@ -274,6 +297,8 @@ async def _probe_during_lock(service: sl.Service, seconds: float) -> dict[str, l
                     out[name].append(
                         (time.perf_counter() - t0) * 1e3 if r.status_code == 200 else float("inf")
                     )
+                    if name == "hold":
+                        out["hold_braking"].append((await _hold_stop_s(http) - before) * 1e3)
                     await asyncio.sleep(0.3)
                 next_hold = loop.time() + 2.0
             await asyncio.sleep(0.1)
@@ -315,17 +340,16 @@ def bench_lock(tmp: Path, seconds: float, baseline_s: float = 8.0) -> dict[str, 
         n, lo, hi = conn.execute("SELECT COUNT(*), MIN(seq), MAX(seq) FROM events").fetchone()
         conn.close()
         lost = (last_seq - lo + 1) - n if hi is not None else last_seq
+    for p in (probes, baseline):
+        # A Hold answers once the arm stands still: what else it waited for is its answer less its
+        # own braking (which depends on how fast the arm moved when it came, lock or not).
+        p["hold_beyond_braking"] = [a - b for a, b in zip(p["hold"], p.pop("hold_braking"), strict=True)]
     worst = {k: round(max(v), 2) if v else None for k, v in probes.items()}
     worst_unlocked = {k: round(max(v), 2) if v else None for k, v in baseline.items()}
     gap_ms = max(g for _, g in streams) * 1e3 - 20.0  # beyond one 50 Hz period
-    answers = [worst[k] for k in ("live", "cell", "post_job") if worst[k] is not None]
-    # A command's answer includes the arm's braking: what the lock adds is the difference.
-    commands = [
-        max(0.0, (worst[k] or 0.0) - (worst_unlocked[k] or 0.0))
-        for k in ("hold", "unhold")
-        if worst[k] is not None
-    ]
-    freeze = max([*answers, gap_ms, *commands])
+    probed = ("live", "cell", "post_job", "unhold", "hold_beyond_braking")
+    answers = [worst[k] for k in probed if worst[k] is not None]
+    freeze = max([*answers, gap_ms])
     return {
         "lock_held_s": round(held_s, 2),
         "freeze_ms_max": round(freeze, 2),

@@ -206,6 +206,9 @@ class CellController:
         """Called with every attempt when it has ended (and the job has counted it)."""
         self.progress_listeners: list[Callable[[PickRecord], None]] = []
         """Called with the attempt in progress: at its start (before any motion) and every phase."""
+        self.stop_listeners: list[Callable[[str, float], None]] = []
+        """Called after every commanded stop with its kind (``hold``: a Hold or Suspend; ``stop``:
+        Stop, Abort, a fault, a cancelled job) and how long the arm took to stand still, wall s."""
         self.durable: Callable[[], Awaitable[None]] | None = None
         """Awaited before every motion of a pick: the attempt's record is stored by then."""
         self.reset_checks: list[Callable[[], str | None]] = []
@@ -558,17 +561,27 @@ class CellController:
         """Stop the robot and the gripper, each in isolation so one failure cannot block the other.
 
         The gripper stops where it is: it never opens on a stop."""
+        t0 = time.perf_counter()
         for name, stop in (("robot", self.ctx.robot.stop), ("gripper", self.ctx.gripper.stop)):
             try:
                 await stop()
             except Exception as exc:  # noqa: BLE001 - a stop must never raise past here
                 log.error("cell: %s stop failed: %s", name, exc)
+        self._stopped("stop", time.perf_counter() - t0)
+
+    def _stopped(self, kind: str, seconds: float) -> None:
+        for listener in self.stop_listeners:
+            try:
+                listener(kind, seconds)
+            except Exception:  # noqa: BLE001 - a listener must never fail a stop
+                log.exception("cell: a stop listener failed")
 
     async def _hold_motion(self) -> None:
         """Hold: no new motion starts; the arm pauses (controller-side) or brakes to standstill."""
         self._released.clear()
         robot = self.ctx.robot
         pause = getattr(robot, "pause", None)
+        t0 = time.perf_counter()
         try:
             if callable(pause) and getattr(robot, "can_pause", True) and robot.is_moving():
                 await pause()
@@ -580,6 +593,7 @@ class CellController:
             self._paused = False
             with contextlib.suppress(Exception):
                 await robot.stop()
+        self._stopped("hold", time.perf_counter() - t0)
 
     async def _release_hold(self) -> None:
         """Unhold/Unsuspend: a paused robot resumes its motion; a held pick continues."""

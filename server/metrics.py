@@ -8,6 +8,8 @@ Observed as they happen:
 * ``rog_cell_perception_seconds`` — segmentation + back-projection + root plane fit per pick
   (histogram, wall time);
 * ``rog_cell_planning_seconds`` — ``Planner.plan_pick`` per pick (histogram, wall time);
+* ``rog_cell_stop_seconds{kind}`` — from a commanded stop to the arm at standstill, wall time
+  (histogram; ``hold``: Hold or Suspend, ``stop``: Stop, Abort, a fault, a cancelled job);
 * ``rog_cell_api_request_seconds{method,route}`` — HTTP request latency by route template
   (histogram; requests that match no route are counted as ``route="unmatched"``).
 
@@ -39,6 +41,8 @@ CYCLE_BUCKETS_S = (2.0, 4.0, 6.0, 7.0, 8.0, 10.0, 12.0, 15.0, 20.0, 30.0, 60.0)
 """Upper bounds of the cycle-time histogram (device seconds; the targets are 7 and 8 s)."""
 COMPUTE_BUCKETS_S = (0.002, 0.005, 0.01, 0.015, 0.02, 0.03, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0)
 """Upper bounds of the perception and planning histograms, s (the targets are 15 and 5 ms)."""
+STOP_BUCKETS_S = (0.01, 0.025, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 2.0)
+"""Upper bounds of the stopping-time histogram, s (the FR5 brakes from full speed in a few 100 ms)."""
 API_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
 """Upper bounds of the API latency histogram, s (the job-creation target is a p99 of 20 ms)."""
 
@@ -139,6 +143,15 @@ class Metrics:
             buckets=COMPUTE_BUCKETS_S,
             registry=self.registry,
         )
+        self.stop = Histogram(
+            "rog_cell_stop_seconds",
+            "From a commanded stop to the arm at standstill, wall time, s.",
+            ["kind"],
+            buckets=STOP_BUCKETS_S,
+            registry=self.registry,
+        )
+        for kind in ("hold", "stop"):
+            self.stop.labels(kind)
         self.api = Histogram(
             "rog_cell_api_request_seconds",
             "HTTP request latency by method and route template, s.",
@@ -162,6 +175,9 @@ class Metrics:
         plan_ms = perception.get("plan_ms")
         if isinstance(plan_ms, int | float):
             self.planning.observe(plan_ms / 1e3)
+
+    def observe_stop(self, kind: str, seconds: float) -> None:
+        self.stop.labels(kind).observe(seconds)
 
     def render(self) -> bytes:
         """The exposition text of every metric."""

@@ -224,6 +224,7 @@ class CellService:
         service.sync_holders()
         controller.progress_listeners.append(service._on_progress)
         controller.record_listeners.append(service._on_record)
+        controller.stop_listeners.append(service.metrics.observe_stop)
         controller.durable = service._durable
         controller.reset_checks.append(service._store_problem)
         if config.recovery.confirm_input_path is not None:

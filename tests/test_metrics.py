@@ -112,6 +112,36 @@ def test_metrics_are_prometheus_text_with_the_histograms_and_gauges(tmp_path: Pa
         assert 0.0 <= gauge("rog_cell_loop_lag_seconds") < 1.0
         assert gauge("rog_cell_speed_override_percent") == 100.0
         assert "text/plain" in httpx.get(f"{srv.url}/api/v1/metrics", headers=op).headers["content-type"]
+        stop = families["rog_cell_stop_seconds"]
+        assert stop.type == "histogram"
+        assert {s.labels["kind"]: s.value for s in stop.samples if s.name.endswith("_count")} == {
+            "hold": 0.0,
+            "stop": 0.0,
+        }
+
+        # A Hold while the arm moves: its time to standstill is observed, and it is part of the
+        # Hold's answer (which comes once the arm stands still).
+        job = http.post("/jobs", json=body, headers={"Authorization": f"Bearer {MES}"}).json()
+        deadline = time.monotonic() + 20
+        while http.get("/cell", headers=op).json()["phase"] not in ("approach", "transfer", "home"):
+            assert time.monotonic() < deadline, "no motion began"
+            time.sleep(0.005)
+        t0 = time.perf_counter()
+        assert http.post("/cell/commands", json={"command": "hold"}, headers=op).status_code == 200
+        answer_s = time.perf_counter() - t0
+        stop = {f.name: f for f in text_string_to_metric_families(scrape(srv.url, VIEWER))}[
+            "rog_cell_stop_seconds"
+        ]
+        held = {
+            s.name: s.value for s in stop.samples if s.labels.get("kind") == "hold" and "le" not in s.labels
+        }
+        assert held["rog_cell_stop_seconds_count"] == 1.0
+        assert 0.0 < held["rog_cell_stop_seconds_sum"] <= answer_s
+        assert http.post("/cell/commands", json={"command": "unhold"}, headers=op).status_code == 200
+        deadline = time.monotonic() + 40
+        while http.get(f"/jobs/{job['id']}", headers=op).json()["status"] != "succeeded":
+            assert time.monotonic() < deadline, "the held job did not succeed"
+            time.sleep(0.1)
 
 
 def test_loop_lag_probe_sees_a_blocked_loop() -> None:
