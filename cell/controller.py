@@ -78,6 +78,8 @@ __all__ = [
 ]
 
 PutDown = Literal["auto", "table", "release_here"]
+StopKind = Literal["hold", "stop"]
+"""What asked for a stop: ``hold`` (Hold, Suspend) or ``stop`` (Stop, Abort, a fault, a cancelled job)."""
 """How the way back puts down produce still in the gripper: ``auto`` (into the pick's holder when
 the rest of its plan can run, else the table spot), ``table`` (the table spot), ``release_here``
 (open the gripper where the arm is: only on the operator's explicit request)."""
@@ -206,7 +208,7 @@ class CellController:
         """Called with every attempt when it has ended (and the job has counted it)."""
         self.progress_listeners: list[Callable[[PickRecord], None]] = []
         """Called with the attempt in progress: at its start (before any motion) and every phase."""
-        self.stop_listeners: list[Callable[[str, float], None]] = []
+        self.stop_listeners: list[Callable[[StopKind, float], None]] = []
         """Called after every commanded stop with its kind (``hold``: a Hold or Suspend; ``stop``:
         Stop, Abort, a fault, a cancelled job) and how long the arm took to stand still, wall s."""
         self.durable: Callable[[], Awaitable[None]] | None = None
@@ -569,7 +571,7 @@ class CellController:
                 log.error("cell: %s stop failed: %s", name, exc)
         self._stopped("stop", time.perf_counter() - t0)
 
-    def _stopped(self, kind: str, seconds: float) -> None:
+    def _stopped(self, kind: StopKind, seconds: float) -> None:
         for listener in self.stop_listeners:
             try:
                 listener(kind, seconds)
