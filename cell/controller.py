@@ -78,11 +78,11 @@ __all__ = [
 ]
 
 PutDown = Literal["auto", "table", "release_here"]
-StopKind = Literal["hold", "stop"]
-"""What asked for a stop: ``hold`` (Hold, Suspend) or ``stop`` (Stop, Abort, a fault, a cancelled job)."""
 """How the way back puts down produce still in the gripper: ``auto`` (into the pick's holder when
 the rest of its plan can run, else the table spot), ``table`` (the table spot), ``release_here``
 (open the gripper where the arm is: only on the operator's explicit request)."""
+StopKind = Literal["hold", "stop"]
+"""What asked for a stop: ``hold`` (Hold, Suspend) or ``stop`` (Stop, Abort, a fault, a cancelled job)."""
 
 log = logging.getLogger("rog_cell.cell")
 
@@ -209,8 +209,8 @@ class CellController:
         self.progress_listeners: list[Callable[[PickRecord], None]] = []
         """Called with the attempt in progress: at its start (before any motion) and every phase."""
         self.stop_listeners: list[Callable[[StopKind, float], None]] = []
-        """Called after every commanded stop with its kind (``hold``: a Hold or Suspend; ``stop``:
-        Stop, Abort, a fault, a cancelled job) and how long the arm took to stand still, wall s."""
+        """Called after every commanded stop with its kind (:data:`StopKind`) and how long it took
+        to stand still, wall s (the arm; for ``stop`` the gripper's stop too)."""
         self.durable: Callable[[], Awaitable[None]] | None = None
         """Awaited before every motion of a pick: the attempt's record is stored by then."""
         self.reset_checks: list[Callable[[], str | None]] = []

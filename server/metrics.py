@@ -8,8 +8,9 @@ Observed as they happen:
 * ``rog_cell_perception_seconds`` — segmentation + back-projection + root plane fit per pick
   (histogram, wall time);
 * ``rog_cell_planning_seconds`` — ``Planner.plan_pick`` per pick (histogram, wall time);
-* ``rog_cell_stop_seconds{kind}`` — from a commanded stop to the arm at standstill, wall time
-  (histogram; ``hold``: Hold or Suspend, ``stop``: Stop, Abort, a fault, a cancelled job);
+* ``rog_cell_stop_seconds{kind}`` — from a commanded stop to the arm at standstill (for
+  ``stop``, the gripper's stop too), wall time (histogram; ``hold``: Hold or Suspend, ``stop``:
+  Stop, Abort, a fault, a cancelled job);
 * ``rog_cell_api_request_seconds{method,route}`` — HTTP request latency by route template
   (histogram; requests that match no route are counted as ``route="unmatched"``).
 
