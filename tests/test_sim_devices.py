@@ -321,7 +321,8 @@ def test_the_gripper_judges_blocking_on_the_worlds_time_not_the_clocks() -> None
             assert outcome.holding and outcome.width_m == pytest.approx(0.042)
             fingers.object_m = None
             state = await gripper.open()
-            assert state.width_m == pytest.approx(0.05)
+            # Arrived (within the gripper's arrival tolerance), as the world last stepped it.
+            assert abs(state.width_m - 0.05) <= 0.0003
         finally:
             stepping.cancel()
 
